@@ -1,0 +1,1 @@
+"""An example world-action model package for vatools."""

@@ -1,0 +1,93 @@
+"""The interface every loader implements: a token-indexed collection of samples.
+
+Subclasses provide ``_all_tokens()`` and ``_load(token)``. ``get`` raises
+:class:`vatools.errors.DatasetError` naming the token for an unknown token, and for missing or corrupt
+files; iteration with ``on_error="skip"`` skips such samples and records each one in ``failures`` (token,
+file and reason), so nothing is dropped silently.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+from vatools.errors import DatasetError
+
+ON_ERROR = ("raise", "skip")
+
+
+@dataclass(frozen=True)
+class LoadFailure:
+    """A sample that could not be loaded."""
+
+    token: str
+    path: str | None
+    reason: str
+
+
+class SampleIndex:
+    """Base class of loaders: ``tokens()``, ``get(token)``, ``len()``, iteration, ``failures``."""
+
+    name = "dataset"
+    splits: tuple[str, ...] = ()
+    on_error = "raise"
+
+    def _all_tokens(self) -> list[str]:
+        raise NotImplementedError  # abstract: subclasses list their tokens
+
+    def _load(self, token: str):
+        raise NotImplementedError  # abstract: subclasses build one sample
+
+    @property
+    def failures(self) -> list[LoadFailure]:
+        if not hasattr(self, "_failures"):
+            self._failures: list[LoadFailure] = []
+        return self._failures
+
+    def tokens(self, require_history: bool = False, require_future: bool = False) -> list[str]:
+        """Tokens in dataset order; optionally only those with full history frames / a full future."""
+        tokens = self._all_tokens()
+        if not (require_history or require_future):
+            return tokens
+        keep = []
+        for t in tokens:
+            s = self._load(t)
+            if require_history and not (len(s.history_valid) and s.history_valid.all()):
+                continue
+            if require_future and not s.trajectory_valid.all():
+                continue
+            keep.append(t)
+        return keep
+
+    def get(self, token: str):
+        """The sample of ``token``."""
+        if token not in self._token_set():
+            raise DatasetError(f"unknown token in {self.name} (split {getattr(self, 'split', None)!r})",
+                               token=token)
+        return self._load(token)
+
+    def _token_set(self) -> set[str]:
+        if getattr(self, "_token_set_cache", None) is None:
+            self._token_set_cache = set(self._all_tokens())
+        return self._token_set_cache
+
+    def __len__(self) -> int:
+        return len(self._all_tokens())
+
+    def __contains__(self, token: str) -> bool:
+        return token in self._token_set()
+
+    def iter_samples(self, tokens=None) -> Iterator:
+        """Samples of ``tokens`` (default all); failures are raised or recorded per ``on_error``."""
+        if self.on_error not in ON_ERROR:
+            raise ValueError(f"on_error must be one of {ON_ERROR}, got {self.on_error!r}")
+        for token in self._all_tokens() if tokens is None else tokens:
+            try:
+                yield self.get(token)
+            except DatasetError as exc:
+                if self.on_error == "raise" or exc.token is None:
+                    raise
+                self.failures.append(LoadFailure(token, exc.path, exc.reason))
+
+    def __iter__(self) -> Iterator:
+        return self.iter_samples()

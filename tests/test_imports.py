@@ -1,0 +1,33 @@
+"""Import costs and package layout: metric leaves must stay light and namespaced."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def imported_after(statement: str) -> set[str]:
+    code = f"import sys; {statement}; print(' '.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    return set(out.split())
+
+
+@pytest.mark.parametrize("module", ["vatools.metrics.planning", "vatools.metrics"])
+def test_planning_metrics_import_no_heavy_dependencies(module):
+    mods = imported_after(f"import {module}")
+    assert module in mods
+    for heavy in ("torch", "cv2", "matplotlib"):
+        assert heavy not in mods, f"importing {module} imported {heavy}"
+
+
+def test_namespaced_packages_only():
+    mods = imported_after("import vatools.metrics, vatools.loaders, vatools.dpvo_bridge")
+    assert {"vatools.metrics", "vatools.loaders", "vatools.dpvo_bridge"} <= mods
+    for name in ("metrics", "loaders", "dpvo_bridge"):
+        r = subprocess.run([sys.executable, "-c", f"import {name}"], capture_output=True, text=True, cwd="/")
+        assert r.returncode != 0 and "ModuleNotFoundError" in r.stderr
+
+
+def test_python_dash_m():
+    r = subprocess.run([sys.executable, "-m", "vatools", "--version"], capture_output=True, text=True, check=True)
+    assert r.stdout.startswith("vatools ")

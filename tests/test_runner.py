@@ -1,0 +1,82 @@
+import json
+
+import numpy as np
+import pytest
+
+from vatools import evaluate, score
+from vatools.cli import main
+from vatools.errors import PredictionsFileError
+from vatools.io import read_predictions, write_predictions
+from vatools.results import read_run
+
+OPTS = {"scenes": 5, "seed": 1}
+
+
+def test_ground_truth_scores_zero(tmp_path):
+    r = evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "gt")
+    for name in ("l2_at_1s", "l2_at_2s", "l2_at_3s", "l2_at_4s", "l2_avg"):
+        assert r.value(name) == 0.0
+    summary = json.loads((tmp_path / "gt" / "summary.json").read_text())
+    assert summary["metrics"]["l2_at_1s"] == {"value": 0.0, "unit": "m", "higher_is_better": False,
+                                              "n": r.metrics["l2_at_1s"]["n"], "protocol": "l2_per_step"}
+    assert summary["dataset"]["num_samples"] == len(r.per_sample)
+    assert (tmp_path / "gt" / "config.json").exists()
+
+
+def test_constant_velocity_grows_with_horizon(tmp_path):
+    r = evaluate("constant_velocity", "synthetic", dataset_options=OPTS)
+    values = [r.value(f"l2_at_{t}s") for t in (1, 2, 3, 4)]
+    assert values[0] > 0 and all(b > a for a, b in zip(values, values[1:]))
+    # the 4 s value is averaged over fewer samples (truncated futures at scene ends are not scored)
+    assert r.metrics["l2_at_4s"]["n"] < r.metrics["l2_at_1s"]["n"]
+
+
+def test_per_sample_matches_hand_computation():
+    from vatools.synthetic.loader import SyntheticLoader
+
+    r = evaluate("constant_velocity", "synthetic", dataset_options=OPTS)
+    s = SyntheticLoader(**OPTS).get(r.per_sample[0]["token"])
+    # constant velocity: position at step k is k * 0.5 s * (vx, vy)
+    expect = np.hypot(*(2 * 0.5 * s.ego_velocity - s.trajectory[1, :2]))
+    assert np.isclose(r.per_sample[0]["l2_1s"], expect)
+
+
+def test_score_equals_evaluate(tmp_path):
+    ev = evaluate("constant_velocity", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
+    preds = tmp_path / "run" / "predictions.parquet"
+    sc = score(preds, "synthetic", dataset_options=OPTS, out=tmp_path / "scored")
+    assert sc.metrics == ev.metrics
+    assert read_run(tmp_path / "scored").summary["metrics"] == ev.metrics
+
+
+def test_missing_predictions_are_an_error_unless_allowed(tmp_path):
+    ev = evaluate("constant_velocity", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
+    preds = read_predictions(tmp_path / "run" / "predictions.parquet")
+    dropped = list(preds)[0]
+    del preds[dropped]
+    write_predictions(tmp_path / "partial.jsonl", preds)
+    with pytest.raises(PredictionsFileError, match="1 of .* have no prediction"):
+        score(tmp_path / "partial.jsonl", "synthetic", dataset_options=OPTS)
+    r = score(tmp_path / "partial.jsonl", "synthetic", dataset_options=OPTS, allow_missing=True)
+    assert r.summary["missing_predictions"] == {"count": 1, "tokens": [dropped]}
+    assert r.summary["dataset"]["num_samples"] == ev.summary["dataset"]["num_samples"] - 1
+
+
+def test_refuses_to_overwrite_a_finished_run(tmp_path, capsys):
+    evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
+    with pytest.raises(FileExistsError):
+        evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
+    args = ["evaluate", "--model", "ground_truth", "--scenes", "5", "--seed", "1", "--out", str(tmp_path / "run")]
+    assert main(args) == 2 and "already there" in capsys.readouterr().err
+    assert main(args + ["--overwrite"]) == 0
+
+
+def test_cli_score_and_evaluate(tmp_path, capsys):
+    assert main(["evaluate", "--model", "constant_velocity", "--scenes", "5", "--seed", "1",
+                 "--out", str(tmp_path / "a")]) == 0
+    assert main(["score", str(tmp_path / "a" / "predictions.parquet"), "--scenes", "5", "--seed", "1",
+                 "--out", str(tmp_path / "b")]) == 0
+    out = capsys.readouterr().out
+    assert "l2_at_3s" in out and "constant_velocity" in out
+    assert main(["evaluate", "--model", "nope", "--scenes", "5"]) == 2
+    assert "unknown model 'nope'" in capsys.readouterr().err

@@ -1,0 +1,182 @@
+"""The ``vatools`` command line: a thin argparse layer over the library functions."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger("vatools.cli")
+
+
+def _add_dataset_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", default="synthetic", help="registered loader name (default: synthetic)")
+    p.add_argument("--root", default=None, help="dataset root directory")
+    p.add_argument("--split", default=None, help="dataset split")
+    p.add_argument("--scenes", type=int, default=None, help="synthetic benchmark: number of scenes")
+    p.add_argument("--seed", type=int, default=0, help="synthetic world seed / random seed (default 0)")
+
+
+def _dataset_options(args) -> dict:
+    opts = {}
+    if args.dataset == "synthetic":
+        opts["seed"] = args.seed
+        if args.scenes is not None:
+            opts["scenes"] = args.scenes
+    return opts
+
+
+def _print_summary(result) -> None:
+    from .tables import metrics_table
+
+    names = [n for n in result.metrics]
+    print(metrics_table([(result.summary["model"]["name"], result.summary)], names))
+    if result.out_dir is not None:
+        print(f"run directory: {result.out_dir}")
+
+
+def cmd_evaluate(args) -> int:
+    from .runner import evaluate
+
+    result = evaluate(args.model, args.dataset, out=args.out, split=args.split, root=args.root, mode=args.mode,
+                      batch_size=args.batch_size, horizon=args.horizon, checkpoint=args.checkpoint,
+                      dataset_options=_dataset_options(args), overwrite=args.overwrite)
+    _print_summary(result)
+    return 0
+
+
+def cmd_score(args) -> int:
+    from .runner import score
+
+    result = score(args.predictions, args.dataset, out=args.out, split=args.split, root=args.root,
+                   horizon=args.horizon, allow_missing=args.allow_missing, dataset_options=_dataset_options(args),
+                   overwrite=args.overwrite)
+    _print_summary(result)
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from .io import read_token_list, validate_predictions
+
+    expected = None
+    if args.tokens:
+        expected = read_token_list(args.tokens)
+    elif args.dataset:
+        from .runner import resolve_dataset
+
+        expected = resolve_dataset(args.dataset, split=args.split, root=args.root,
+                                   **_dataset_options(args)).tokens()
+    report = validate_predictions(args.file, expected)
+    for line in report.lines():
+        print(line)
+    if report.ok:
+        extra = f" for {len(expected)} expected tokens" if expected is not None else ""
+        print(f"{args.file}: OK, {report.num_rows} predictions{extra}")
+        return 0
+    print(f"{args.file}: {len(report.problems)} problem(s)"
+          + (f", {len(report.missing_tokens)} missing token(s)" if report.missing_tokens else ""))
+    return 1
+
+
+def cmd_ls(args) -> int:
+    from .registry import REGISTRIES
+    from .tables import markdown_table
+
+    rows = []
+    for kind, reg in REGISTRIES.items():
+        if args.kind and args.kind != kind:
+            continue
+        for info in reg.info():
+            rows.append([kind, info.name, info.distribution, info.version, info.target])
+    print(markdown_table(["kind", "name", "distribution", "version", "target"], rows))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .runner import evaluate
+    from .tables import metrics_table
+
+    out = Path(args.out)
+    started = time.perf_counter()
+    runs = []
+    for model in ("constant_velocity", "ground_truth"):
+        result = evaluate(model, "synthetic", out=out / model, dataset_options={"scenes": args.scenes, "seed": args.seed},
+                          overwrite=True)
+        runs.append((model, result.summary))
+    names = [n for n in runs[0][1]["metrics"]]
+    n = runs[0][1]["dataset"]["num_samples"]
+    print(f"vatools demo: synthetic benchmark, {args.scenes} scenes, {n} samples, seed {args.seed}")
+    print(metrics_table(runs, names))
+    print(f"run directories under {out}/ ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(prog="vatools", description="Score world-action models for autonomous driving.")
+    parser.add_argument("--version", action="version", version=f"vatools {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="run the baselines on the embedded synthetic benchmark and print a table")
+    p.add_argument("--out", default="vatools-demo", help="output directory (default ./vatools-demo)")
+    p.add_argument("--scenes", type=int, default=64, help="number of synthetic scenes (default 64)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("evaluate", help="run a model plugin on a dataset and score it")
+    p.add_argument("--model", required=True, help="registered model name (`vatools ls models`)")
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--mode", default="trajectory", choices=("trajectory", "video", "joint"))
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--horizon", type=int, default=None, help="number of future steps to score (default: all)")
+    p.add_argument("--out", default=None, help="run directory to write")
+    p.add_argument("--overwrite", action="store_true", help="replace a finished run in --out")
+    _add_dataset_args(p)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("score", help="score a predictions file (Parquet or JSON-lines)")
+    p.add_argument("predictions")
+    p.add_argument("--horizon", type=int, default=None)
+    p.add_argument("--allow-missing", action="store_true", help="score the predicted tokens, report the others")
+    p.add_argument("--out", default=None)
+    p.add_argument("--overwrite", action="store_true")
+    _add_dataset_args(p)
+    p.set_defaults(func=cmd_score)
+
+    p = sub.add_parser("validate", help="check a predictions file; one line per problem")
+    p.add_argument("file")
+    p.add_argument("--tokens", default=None, help="text file with the expected tokens, one per line")
+    p.add_argument("--dataset", default=None, help="take the expected tokens from this dataset")
+    p.add_argument("--root", default=None)
+    p.add_argument("--split", default=None)
+    p.add_argument("--scenes", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("ls", help="list registered models, loaders and feature extractors")
+    p.add_argument("kind", nargs="?", choices=("models", "loaders", "features"))
+    p.set_defaults(func=cmd_ls)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from .errors import RegistryError, VatoolsError
+
+    try:
+        return args.func(args)
+    except (VatoolsError, RegistryError, FileExistsError, FileNotFoundError) as exc:
+        print(f"vatools {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,297 @@
+"""The predictions file: the interchange format any model can write, in any language.
+
+Layout (Parquet, or JSON-lines with the same keys, one object per line):
+
+=============  ==========================  =====================================================
+column         type                        meaning
+=============  ==========================  =====================================================
+token          string, unique              the sample token
+trajectory     list of [x, y, yaw] rows    ego frame of the anchor, metres / radians, k = 1..T
+dt_s           float > 0                   time between trajectory rows
+video_path     string, optional            a video file or frame folder, relative to the file
+mode           string, optional            "trajectory", "video" or "joint"
+anything else  scalars, optional           kept as ``Prediction.meta``
+=============  ==========================  =====================================================
+
+:func:`validate_predictions` reports every problem it finds (one :class:`Problem` per line, naming token,
+column and value); :func:`read_predictions` raises :class:`~vatools.errors.PredictionsFileError` on the
+first one. Nothing is dropped silently.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from .atomic import atomic_write
+from .errors import PredictionsFileError
+from .schema import MODES, Prediction
+
+REQUIRED_COLUMNS = ("token", "trajectory", "dt_s")
+OPTIONAL_COLUMNS = ("video_path", "mode")
+JSONL_SUFFIXES = (".jsonl", ".json", ".ndjson")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a predictions file."""
+
+    message: str
+    token: str | None = None
+    column: str | None = None
+
+    def __str__(self) -> str:
+        parts = []
+        if self.token is not None:
+            parts.append(f"token {self.token!r}")
+        if self.column is not None:
+            parts.append(f"column {self.column!r}")
+        return ": ".join([*parts, self.message])
+
+
+@dataclass
+class ValidationReport:
+    """What :func:`validate_predictions` found."""
+
+    path: str
+    num_rows: int = 0
+    problems: list[Problem] = field(default_factory=list)
+    missing_tokens: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems and not self.missing_tokens
+
+    def lines(self) -> list[str]:
+        """One line per problem, each starting with the file name; the missing count last."""
+        out = [f"{self.path}: {p}" for p in self.problems]
+        if self.missing_tokens:
+            shown = ", ".join(repr(t) for t in self.missing_tokens[:5])
+            more = " …" if len(self.missing_tokens) > 5 else ""
+            out.append(f"{self.path}: {len(self.missing_tokens)} expected token(s) have no prediction: "
+                       f"{shown}{more}")
+        return out
+
+
+def _is_jsonl(path: Path) -> bool:
+    return path.suffix.lower() in JSONL_SUFFIXES
+
+
+def _read_rows(path: Path) -> tuple[list[str], list[dict]]:
+    """Columns and rows of a predictions file; unreadable files raise PredictionsFileError."""
+    if not path.exists():
+        raise PredictionsFileError("file not found", path=str(path))
+    if _is_jsonl(path):
+        rows, columns = [], {}
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise PredictionsFileError(f"not UTF-8 text: {exc}", path=str(path)) from None
+        for lineno, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise PredictionsFileError(f"line {lineno}: invalid JSON ({exc.msg})", path=str(path)) from None
+            if not isinstance(row, dict):
+                raise PredictionsFileError(f"line {lineno}: expected a JSON object", path=str(path))
+            rows.append(row)
+            columns.update(dict.fromkeys(row))
+        return list(columns), rows
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise PredictionsFileError(f"not a readable Parquet file ({exc})", path=str(path)) from None
+    return table.column_names, table.to_pylist()
+
+
+def _check_number(value) -> str | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"expected a number, got {value!r}"
+    if not math.isfinite(value):
+        return f"non-finite value {value}"
+    return None
+
+
+def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None) -> list[Problem]:
+    problems = [Problem(f"missing required column (file has {columns})", column=c)
+                for c in REQUIRED_COLUMNS if c not in columns]
+    if problems:
+        return problems
+    counts = Counter(r.get("token") for r in rows)
+    lengths = Counter()
+    for r in rows:
+        traj = r.get("trajectory")
+        if isinstance(traj, list):
+            lengths[len(traj)] += 1
+    common_length = lengths.most_common(1)[0][0] if lengths else None
+    reported_duplicates = set()
+    for i, r in enumerate(rows):
+        token = r.get("token")
+        if not isinstance(token, str) or not token:
+            problems.append(Problem(f"row {i}: token must be a non-empty string, got {token!r}", column="token"))
+            continue
+        if counts[token] > 1 and token not in reported_duplicates:
+            reported_duplicates.add(token)
+            problems.append(Problem(f"duplicate token ({counts[token]} rows)", token=token, column="token"))
+        if expected is not None and token not in expected:
+            problems.append(Problem("unknown token (not in the expected token list)", token=token, column="token"))
+        traj = r.get("trajectory")
+        if not isinstance(traj, list) or not traj:
+            problems.append(Problem(f"expected a non-empty list of [x, y, yaw] rows, got {traj!r}", token=token,
+                                    column="trajectory"))
+        else:
+            if len(traj) != common_length:
+                problems.append(Problem(f"{len(traj)} steps, while most rows have {common_length} "
+                                        "(inconsistent length across rows)", token=token, column="trajectory"))
+            for k, step in enumerate(traj):
+                if not isinstance(step, (list, tuple)) or len(step) != 3:
+                    n = len(step) if isinstance(step, (list, tuple)) else type(step).__name__
+                    problems.append(Problem(f"row {k} has {n} values, expected 3 (x, y, yaw)", token=token,
+                                            column="trajectory"))
+                    break
+                bad = next((why for why in map(_check_number, step) if why), None)
+                if bad:
+                    problems.append(Problem(f"row {k}: {bad}", token=token, column="trajectory"))
+                    break
+        dt = r.get("dt_s")
+        why = _check_number(dt)
+        if why is None and dt <= 0:
+            why = f"must be positive, got {dt}"
+        if why:
+            problems.append(Problem(why, token=token, column="dt_s"))
+        video = r.get("video_path")
+        if video is not None and not isinstance(video, str):
+            problems.append(Problem(f"expected a string path, got {video!r}", token=token, column="video_path"))
+        mode = r.get("mode")
+        if mode is not None and mode not in MODES:
+            problems.append(Problem(f"unknown mode {mode!r}; expected one of {MODES}", token=token, column="mode"))
+    return problems
+
+
+def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None) -> ValidationReport:
+    """Check a predictions file; every problem is reported, nothing raises for bad content."""
+    path = Path(path)
+    report = ValidationReport(path=str(path))
+    try:
+        columns, rows = _read_rows(path)
+    except PredictionsFileError as exc:
+        report.problems.append(Problem(exc.reason))
+        return report
+    report.num_rows = len(rows)
+    expected = None if expected_tokens is None else set(expected_tokens)
+    report.problems.extend(_check_rows(columns, rows, expected))
+    if expected is not None:
+        present = {r.get("token") for r in rows}
+        report.missing_tokens = sorted(expected - present)
+    return report
+
+
+def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None) -> dict[str, Prediction]:
+    """Read a predictions file into ``{token: Prediction}``.
+
+    Raises:
+        PredictionsFileError: the file is unreadable or a row is invalid (the first problem is named);
+            with ``expected_tokens``, also for unknown tokens (missing ones are the caller's policy).
+    """
+    path = Path(path)
+    columns, rows = _read_rows(path)
+    expected = None if expected_tokens is None else set(expected_tokens)
+    problems = _check_rows(columns, rows, expected)
+    if problems:
+        p = problems[0]
+        more = f" (and {len(problems) - 1} more problems; run `vatools validate`)" if len(problems) > 1 else ""
+        raise PredictionsFileError(p.message + more, path=str(path), token=p.token, column=p.column)
+    base = path.parent
+    out = {}
+    for r in rows:
+        video = r.get("video_path")
+        meta = {k: v for k, v in r.items() if k not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS and v is not None}
+        out[r["token"]] = Prediction(
+            token=r["token"], trajectory=np.asarray(r["trajectory"], dtype=np.float64), dt_s=float(r["dt_s"]),
+            video=None if video is None else str(base / video), mode=r.get("mode"), meta=meta)
+    return out
+
+
+def _rows_for(predictions, base: Path) -> list[dict]:
+    rows = []
+    for p in predictions:
+        if p.trajectory is None:
+            raise PredictionsFileError("the predictions file needs a trajectory for every token", token=p.token,
+                                       column="trajectory")
+        row = {"token": p.token, "trajectory": np.asarray(p.trajectory, dtype=np.float64).tolist(),
+               "dt_s": float(p.dt_s)}
+        if isinstance(p.video, np.ndarray):
+            raise PredictionsFileError("a video array cannot go into a predictions file; save it and pass "
+                                       "its path", token=p.token, column="video_path")
+        if p.video is not None:
+            row["video_path"] = os.path.relpath(os.path.abspath(p.video), os.path.abspath(base))
+        if p.mode is not None:
+            row["mode"] = p.mode
+        for k, v in p.meta.items():
+            if k in row or k in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
+                raise PredictionsFileError(f"meta key {k!r} clashes with a reserved column", token=p.token,
+                                           column=k)
+            row[k] = v
+        rows.append(row)
+    return rows
+
+
+def write_predictions(path: str | os.PathLike, predictions: Iterable[Prediction] | Mapping[str, Prediction]) -> Path:
+    """Write predictions atomically; the suffix picks the format (``.parquet`` or ``.jsonl``)."""
+    path = Path(path)
+    if isinstance(predictions, Mapping):
+        predictions = predictions.values()
+    rows = _rows_for(list(predictions), path.parent)
+    if _is_jsonl(path):
+        data = "".join(json.dumps(r, allow_nan=False) + "\n" for r in rows).encode()
+        atomic_write(path, data)
+        return path
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns: dict[str, list] = {c: [] for c in REQUIRED_COLUMNS}
+    for r in rows:
+        for c in r:
+            columns.setdefault(c, [])
+    for r in rows:
+        for c, values in columns.items():
+            values.append(r.get(c))
+    schema_fields = [pa.field("token", pa.string()), pa.field("trajectory", pa.list_(pa.list_(pa.float64()))),
+                     pa.field("dt_s", pa.float64())]
+    arrays = [pa.array(columns["token"], pa.string()),
+              pa.array(columns["trajectory"], pa.list_(pa.list_(pa.float64()))),
+              pa.array(columns["dt_s"], pa.float64())]
+    for c, values in columns.items():
+        if c in REQUIRED_COLUMNS:
+            continue
+        arr = pa.array(values)
+        schema_fields.append(pa.field(c, arr.type))
+        arrays.append(arr)
+    table = pa.Table.from_arrays(arrays, schema=pa.schema(schema_fields))
+    atomic_write(path, lambda f: pq.write_table(table, f))
+    return path
+
+
+def read_token_list(path: str | os.PathLike) -> list[str]:
+    """Tokens from a text file, one per line (blank lines and ``#`` comments ignored)."""
+    path = Path(path)
+    if not path.exists():
+        raise PredictionsFileError("token list not found", path=str(path))
+    tokens = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            tokens.append(line)
+    return tokens

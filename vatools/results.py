@@ -1,0 +1,157 @@
+"""Run directories: ``summary.json``, ``per_sample.parquet``, ``config.json`` (and the predictions file).
+
+``summary.json`` layout (``SCHEMA_VERSION`` 1)::
+
+    {"schema_version": 1, "vatools_version": "...", "git_sha": "..." | null, "created_utc": "...",
+     "model": {"name", "distribution", "version", "checkpoint", "checkpoint_sha256"},
+     "dataset": {"name", "split", "root", "num_samples", "token_list_sha256"},
+     "protocols": {family: {"name", "version", ...}},
+     "config": {...},
+     "metrics": {name: {"value", "unit", "higher_is_better", "n", "protocol", ...}},
+     "skipped": {name: reason}}
+
+Every file is written atomically; ``summary.json`` is written last, so its presence marks a finished run.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import math
+import os
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+from .atomic import atomic_write, atomic_write_json
+
+SCHEMA_VERSION = 1
+SUMMARY = "summary.json"
+PER_SAMPLE = "per_sample.parquet"
+CONFIG = "config.json"
+PREDICTIONS = "predictions.parquet"
+
+
+def vatools_version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def git_sha() -> str | None:
+    """The commit of the vatools checkout in use, if it is a git checkout (None otherwise)."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def token_list_sha256(tokens: Iterable[str]) -> str:
+    """sha256 of the tokens joined by newlines, in the given order."""
+    return hashlib.sha256("\n".join(tokens).encode()).hexdigest()
+
+
+def file_sha256(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _json_safe(value: Any) -> Any:
+    """Replace NaN/inf by None and numpy scalars/arrays by Python values."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
+        return _json_safe(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def metric_entry(value, *, unit: str | None, higher_is_better: bool, n: int, protocol: str, **extra) -> dict:
+    """One ``summary.json`` metric record."""
+    return _json_safe({"value": None if value is None else float(value), "unit": unit,
+                       "higher_is_better": bool(higher_is_better), "n": int(n), "protocol": protocol, **extra})
+
+
+@dataclass
+class RunResult:
+    """What ``evaluate``/``score`` return and write: the summary, per-sample rows and the run directory."""
+
+    summary: dict
+    per_sample: list[dict] = field(default_factory=list)
+    out_dir: Path | None = None
+
+    @property
+    def metrics(self) -> dict:
+        return self.summary["metrics"]
+
+    def value(self, name: str):
+        return self.summary["metrics"][name]["value"]
+
+
+def new_summary(*, model: dict, dataset: dict, protocols: dict, config: dict) -> dict:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "vatools_version": vatools_version(),
+        "git_sha": git_sha(),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "model": model,
+        "dataset": dataset,
+        "protocols": protocols,
+        "config": config,
+        "metrics": {},
+        "skipped": {},
+    }
+
+
+def write_per_sample(path: Path, rows: Sequence[dict]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns: dict[str, list] = {}
+    for r in rows:
+        for k in r:
+            columns.setdefault(k, [])
+    for r in rows:
+        for k, values in columns.items():
+            v = r.get(k)
+            values.append(None if isinstance(v, float) and math.isnan(v) else v)
+    table = pa.table(columns) if columns else pa.table({"token": pa.array([], pa.string())})
+    atomic_write(path, lambda f: pq.write_table(table, f))
+
+
+def read_per_sample(path: str | os.PathLike) -> list[dict]:
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path).to_pylist()
+
+
+def write_run(out_dir: str | os.PathLike, result: RunResult) -> Path:
+    """Write a run directory (summary last) and return its path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / CONFIG, _json_safe(result.summary.get("config", {})))
+    write_per_sample(out / PER_SAMPLE, result.per_sample)
+    atomic_write_json(out / SUMMARY, _json_safe(result.summary))
+    result.out_dir = out
+    return out
+
+
+def read_run(run_dir: str | os.PathLike) -> RunResult:
+    run_dir = Path(run_dir)
+    summary_path = run_dir / SUMMARY
+    if not summary_path.exists():
+        raise FileNotFoundError(f"{summary_path}: not a finished run directory (no {SUMMARY})")
+    summary = json.loads(summary_path.read_text())
+    rows = read_per_sample(run_dir / PER_SAMPLE) if (run_dir / PER_SAMPLE).exists() else []
+    return RunResult(summary, rows, run_dir)
