@@ -2,16 +2,19 @@ import numpy as np
 
 from vatools.schema import sample_differences
 from vatools.synthetic import SCENARIO_WEIGHTS, make_scene, scene_samples, split_of
-from vatools.synthetic.loader import SyntheticLoader
 from vatools.synthetic.samples import FUTURE_STEPS, HISTORY_FRAMES
 
 
+def world_samples(seed, scenes):
+    return [s for i in range(scenes) for s in scene_samples(make_scene(seed, i))]
+
+
 def test_same_seed_same_samples():
-    a = list(SyntheticLoader(scenes=4, seed=11))
-    b = list(SyntheticLoader(scenes=4, seed=11))
+    a = world_samples(11, 4)
+    b = world_samples(11, 4)
     assert [s.token for s in a] == [s.token for s in b]
     assert all(sample_differences(x, y) == [] for x, y in zip(a, b))
-    c = list(SyntheticLoader(scenes=4, seed=12))
+    c = world_samples(12, 4)
     assert any(not np.array_equal(x.trajectory, y.trajectory) for x, y in zip(a, c))
 
 
@@ -46,8 +49,7 @@ def test_scenario_mix_and_splits():
     scenarios = {make_scene(0, i).scenario for i in range(60)}
     assert scenarios == set(SCENARIO_WEIGHTS)
     assert [split_of(i) for i in range(10)] == ["train"] * 7 + ["val"] + ["test"] * 2
-    test_tokens = SyntheticLoader(scenes=20, seed=0, split="test").tokens()
-    assert test_tokens and all(t.split("-k")[0].endswith(("08", "09", "18", "19")) for t in test_tokens)
+    assert {make_scene(0, i).split for i in range(20)} == {"train", "val", "test"}
 
 
 def test_stop_scenario_stops_behind_the_car():

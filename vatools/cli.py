@@ -113,6 +113,20 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_synth(args) -> int:
+    from .synthetic.benchmark import write_benchmark
+
+    started = time.perf_counter()
+    out = write_benchmark(args.out, scenes=args.scenes, seed=args.seed, fps=args.fps, image_format=args.format,
+                          width=args.width, height=args.height, video=args.video, workers=args.workers,
+                          overwrite=args.overwrite)
+    from .loaders.folder import FolderLoader
+
+    n = len(FolderLoader(out))
+    print(f"wrote {n} samples of {args.scenes} scenes to {out} ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -127,6 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=int, default=64, help="number of synthetic scenes (default 64)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("synth", help="render the synthetic benchmark into a folder dataset")
+    p.add_argument("--scenes", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--fps", type=int, default=2, choices=(2, 10), help="frame rate (2: benchmark, 10: video rate)")
+    p.add_argument("--format", default="jpg", choices=("jpg", "png"))
+    p.add_argument("--width", type=int, default=448)
+    p.add_argument("--height", type=int, default=256)
+    p.add_argument("--video", action="store_true", help="also write an MP4 clip per scene")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("evaluate", help="run a model plugin on a dataset and score it")
     p.add_argument("--model", required=True, help="registered model name (`vatools ls models`)")

@@ -1,46 +1,37 @@
-"""``SyntheticLoader``: the embedded synthetic benchmark as a dataset (registered as loader ``synthetic``)."""
+"""``SyntheticLoader``: the embedded synthetic benchmark as a dataset (registered as loader ``synthetic``).
+
+The benchmark is rendered once into vatools' folder format (under ``$VATOOLS_HOME/synthetic/`` unless a
+``root`` is given) and read back with :class:`vatools.loaders.folder.FolderLoader`, so the samples a model
+sees here are exactly those any other tool would read from the files.
+"""
 
 from __future__ import annotations
 
-from functools import cached_property
-
-from ..loaders.base import SampleIndex
-from .samples import scene_samples
-from .world import SPLITS, make_scene, split_of
+from ..loaders.folder import FolderLoader
+from .benchmark import ensure_benchmark
+from .world import SPLITS
 
 
-class SyntheticLoader(SampleIndex):
+class SyntheticLoader(FolderLoader):
     """Samples of ``scenes`` procedurally generated scenes of world ``seed``.
 
     Args:
         scenes: number of scenes (scene indices 0 .. scenes-1).
-        seed: world seed; the same seed gives identical samples.
+        seed: world seed; the same seed gives identical samples and byte-identical files.
         split: ``"train"``, ``"val"``, ``"test"`` or None for all scenes.
-        root: ignored (accepted so every loader takes the same keywords).
+        root: where the rendered dataset lives (generated there if absent); default: the cache.
+        fps: frame rate of the stored frames, 2 (the benchmark) or 10 (video rate).
+        on_error, verify: as :class:`~vatools.loaders.folder.FolderLoader`.
     """
 
     name = "synthetic"
     splits = SPLITS
 
-    def __init__(self, scenes: int = 64, seed: int = 0, split: str | None = None, root=None, on_error="raise"):
+    def __init__(self, scenes: int = 64, seed: int = 0, split: str | None = None, root=None, fps: int = 2,
+                 image_format: str = "jpg", on_error: str = "raise", verify: str = "header"):
         if split is not None and split not in SPLITS:
             raise ValueError(f"unknown split {split!r} of the synthetic benchmark; expected one of {SPLITS}")
         self.num_scenes = int(scenes)
         self.seed = int(seed)
-        self.split = split
-        self.on_error = on_error
-
-    @cached_property
-    def _samples(self):
-        out = {}
-        for i in range(self.num_scenes):
-            if self.split is None or split_of(i) == self.split:
-                for s in scene_samples(make_scene(self.seed, i)):
-                    out[s.token] = s
-        return out
-
-    def _all_tokens(self) -> list[str]:
-        return list(self._samples)
-
-    def _load(self, token: str):
-        return self._samples[token]
+        path = ensure_benchmark(scenes=self.num_scenes, seed=self.seed, fps=fps, image_format=image_format, root=root)
+        super().__init__(path, split=split, on_error=on_error, verify=verify)

@@ -92,14 +92,22 @@ def _drivable(scene: Scene, ego_pose) -> list[np.ndarray]:
     return out
 
 
-def scene_samples(scene: Scene, *, camera: Camera | None = None, frame_refs=None) -> list[Sample]:
+def scene_samples(scene: Scene, *, camera: Camera | None = None, frame_refs=None,
+                  frame_stride_ticks: int = TICKS_PER_KEYFRAME) -> list[Sample]:
     """Every anchor sample of ``scene``.
 
     Args:
         camera: the camera stored in each sample (default :func:`default_camera`).
-        frame_refs: optional sequence, per keyframe, of a frame reference (path or array).
+        frame_refs: optional mapping (or sequence) from simulation tick to a frame reference (path or array).
+        frame_stride_ticks: ticks between frames: 5 for 2 Hz frames (the benchmark), 1 for 10 Hz video. The
+            sample gets ``HISTORY_FRAMES`` history frames and the future frames covering the 4 s horizon
+            (8 at 2 Hz, 40 at 10 Hz) at this spacing, ``frame_dt_s = stride * 0.1 s``.
     """
     camera = camera or default_camera()
+    stride = int(frame_stride_ticks)
+    if TICKS_PER_KEYFRAME % stride:
+        raise ValueError(f"frame_stride_ticks must divide {TICKS_PER_KEYFRAME}, got {stride}")
+    n_future_frames = FUTURE_STEPS * TICKS_PER_KEYFRAME // stride
     last_tick = len(scene.ego_poses) - 1
     out = []
     for k in range(FIRST_ANCHOR, min(LAST_ANCHOR, scene.num_keyframes - 2) + 1):
@@ -116,13 +124,14 @@ def scene_samples(scene: Scene, *, camera: Camera | None = None, frame_refs=None
         agents = _agent_boxes(scene, box_ticks, np.concatenate([[True], valid]), ego, token)
         hist_refs = fut_refs = ()
         if frame_refs is not None:
-            hist_refs = tuple(frame_refs[i] for i in range(k - HISTORY_FRAMES + 1, k + 1))
-            fut_refs = tuple(frame_refs[k + j] for j in range(1, FUTURE_STEPS + 1) if valid[j - 1])
+            hist_refs = tuple(frame_refs[tick - stride * j] for j in range(HISTORY_FRAMES - 1, -1, -1))
+            fut_refs = tuple(frame_refs[tick + stride * j] for j in range(1, n_future_frames + 1)
+                             if tick + stride * j <= last_tick)
         out.append(Sample(
             token=token, dataset=DATASET_NAME, scene=scene.name, timestamp_us=scene.tick_timestamp_us(tick),
             trajectory=traj, trajectory_valid=valid, trajectory_dt_s=STEP_DT_S,
             ego_velocity=np.array([scene.ego_speed[tick], 0.0]),
-            history_frames=hist_refs, future_frames=fut_refs, frame_dt_s=STEP_DT_S, history_poses=history,
+            history_frames=hist_refs, future_frames=fut_refs, frame_dt_s=stride * TICK_DT_S, history_poses=history,
             command=route_command(scene, tick), agents=agents, drivable_area=_drivable(scene, ego), camera=camera,
             meta={"scenario": scene.scenario, "split": scene.split}))
     return out
