@@ -4,7 +4,8 @@ Layout::
 
     ROOT/
       dataset.json          {"format": "vatools-folder", "version": 1, "name", "fps", "image_format",
-                             "splits": [...], "num_samples", "complete": true, "generator": {...}}
+                             "splits": [...], "num_samples", "complete": true, "generator": {...},
+                             "ego": {"length_m", "width_m", "offset_m"} (optional)}
       index.parquet         one row per sample token (columns below)
       frames/<scene>/<NNNN>.jpg|png    RGB frames (file name = simulation tick / frame number)
       clips/<scene>.mp4     optional video of the whole scene at ``fps``
@@ -181,6 +182,8 @@ class FolderLoader(SampleIndex):
             raise DatasetError(f"unsupported format {self.manifest.get('format')!r} version "
                                f"{self.manifest.get('version')!r}", path=str(manifest))
         self.name = self.manifest.get("name", "folder")
+        #: the ego box (length_m, width_m, offset_m of its centre ahead of the trajectory point), if declared
+        self.ego_box = self.manifest.get("ego")
         self.splits = tuple(self.manifest.get("splits", ()))
         if split is not None and split not in self.splits:
             raise ValueError(f"unknown split {split!r} of {self.root}; the dataset has {self.splits}")

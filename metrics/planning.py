@@ -1,78 +1,503 @@
-"""Open-loop planning metrics: per-step L2 displacement.
+"""Open-loop planning metrics: L2 displacement and collision rate, in every published convention.
 
-Inputs are ego-frame arrays (x forward, y left, metres): ``pred_xy``, ``gt_xy`` ``(N, T, 2)`` at times
-``dt_s * k`` for k = 1..T, and ``gt_valid (N, T)``. Invalid steps are never scored: per-sample values are
-NaN there and every mean counts only valid entries (``n`` is reported beside each value).
+Frames and units: inputs are in the anchor's ego frame, x forward, y left, metres, yaw counter-clockwise in
+radians. ``pred_xy`` and ``gt_xy`` are ``(N, T, 2)`` at times ``dt_s * k``, k = 1..T; ``gt_valid (N, T)``
+marks steps that exist. Agents (``Agents`` or any mapping with these keys): ``xy (N, A, T+1, 2)`` box
+centres with index 0 = now, ``yaw (N, A, T+1)``, ``size (N, A, 2)`` = (length, width), ``category (N, A)``
+nuScenes names (``""`` for padding slots that are never valid), ``valid (N, A, T+1)``.
+
+Every choice a published number depends on is a field of :class:`PlanningConventions`, which is written
+into every result. Presets (JSON files in ``protocols/planning/``):
+
+- ``vatools`` (default): exact oriented boxes, ego box yawed by the given headings, no GT masking, each
+  horizon over the samples that reach it; reports per-step L2 and any-collision-up-to-t.
+- ``stp3_legacy``: ST-P3 — 0.5 m raster, vehicles and pedestrians seen now, axis-aligned ego box +0.5 m,
+  GT masking, samples without a full future dropped, averages up to t.
+- ``uniad_legacy``: UniAD — vehicles only, every sample kept with zero L2 / no collision at missing steps,
+  per-step values at t.
+- ``vad_legacy``: VAD — agents annotated now followed along their track while it is unbroken, rows flipped,
+  averages up to t; ``vad_point_probe_bug=True`` reproduces its point probe (not a reported number).
+- ``bevplanner_legacy``: BEV-Planner — 0.1 m raster, vehicles only, ego box +1.486 m yawed from waypoint
+  deltas (reset to 0 below 1 m steps), any-collision-up-to-t.
+
+Counting at horizon t (K = t / dt steps): ``*_at_t`` is the value at step K; ``*_avg_to_t`` the per-sample
+mean over steps 1..K; ``collision_any_to_t`` whether any step 1..K collides. ``*_avg`` is the plain mean of
+the 1/2/3 s values. Collision values are fractions (tables multiply by 100).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Mapping
+
 import numpy as np
 
+from . import bev_raster
+from .geometry import box_corners, boxes_overlap, headings_from_waypoints, point_in_box
 
-def _check_xy(name, arr, shape=None):
-    arr = np.asarray(arr, dtype=np.float64)
-    if arr.ndim != 3 or arr.shape[-1] != 2:
-        raise ValueError(f"{name}: expected shape (N, T, 2), got {arr.shape}")
-    if shape is not None and arr.shape != shape:
-        raise ValueError(f"{name}: shape {arr.shape} does not match {shape}")
-    return arr
+#: nuScenes category names (v1.0); anything else is an error.
+NUSCENES_CATEGORIES = (
+    "animal", "human.pedestrian.adult", "human.pedestrian.child", "human.pedestrian.construction_worker",
+    "human.pedestrian.personal_mobility", "human.pedestrian.police_officer", "human.pedestrian.stroller",
+    "human.pedestrian.wheelchair", "movable_object.barrier", "movable_object.debris",
+    "movable_object.pushable_pullable", "movable_object.trafficcone", "static_object.bicycle_rack",
+    "vehicle.bicycle", "vehicle.bus.bendy", "vehicle.bus.rigid", "vehicle.car", "vehicle.construction",
+    "vehicle.emergency.ambulance", "vehicle.emergency.police", "vehicle.motorcycle", "vehicle.trailer",
+    "vehicle.truck",
+)
+YAW_MODES = ("none", "waypoint_deltas", "given")
+COLLISION_METHODS = ("exact", "raster")
+INVALID_POLICIES = ("drop", "mask_and_count", "mask_and_exclude")
+COUNTINGS = ("per_step", "average_to_t", "any_to_t")
+AGENT_STEPS = ("per_step", "seen_now", "tracked_from_now")
+PRESETS = ("vatools", "stp3_legacy", "uniad_legacy", "vad_legacy", "bevplanner_legacy")
+
+
+@dataclass(frozen=True)
+class PlanningConventions:
+    """Every convention an open-loop L2 / collision number depends on (see the module docstring).
+
+    Attributes:
+        name, version: the protocol identifier recorded in results.
+        dt_s: time between steps; horizons_s: the reported horizons (multiples of dt_s).
+        ego_length_m, ego_width_m: ego box; ego_offset_m: box centre ahead of the trajectory point.
+        yaw_mode: ``none`` (box always points forward), ``waypoint_deltas`` (heading of the step that reaches
+            the waypoint; steps under ``min_step_m`` use ``short_step``: ``hold`` the previous heading or
+            ``zero``), ``given`` (the headings passed in; waypoint deltas when none are passed).
+        collision_method: ``exact`` (oriented boxes) or ``raster`` (``raster_style`` of bev_raster).
+        occupancy_classes: category names or prefixes ending in ``.`` that count as obstacles.
+        agent_steps: which agent boxes are drawn at step k: ``per_step`` (valid at k), ``seen_now`` (valid
+            at k and now), ``tracked_from_now`` (valid now and at every step up to k).
+        gt_masking: steps where the GT ego box collides are not counted as prediction collisions.
+        invalid_policy: ``drop`` samples without all steps, ``mask_and_count`` (missing steps count as zero
+            error and no collision, every sample in the denominator), ``mask_and_exclude`` (each horizon
+            over the samples that reach it).
+        l2_counting, collision_counting: what ``reported`` shows (``per_step``, ``average_to_t``, ``any_to_t``).
+        vad_point_probe_bug: reproduce VAD's shifted point probe (vad style only).
+    """
+
+    name: str = "vatools"
+    version: int = 1
+    dt_s: float = 0.5
+    horizons_s: tuple = (1.0, 2.0, 3.0)
+    ego_length_m: float = 4.084
+    ego_width_m: float = 1.85
+    ego_offset_m: float = 1.485793
+    yaw_mode: str = "given"
+    min_step_m: float = 1.0
+    short_step: str = "hold"
+    collision_method: str = "exact"
+    raster_style: str | None = None
+    occupancy_classes: tuple = ("vehicle.", "human.", "movable_object.barrier", "movable_object.trafficcone",
+                                "animal")
+    agent_steps: str = "per_step"
+    gt_masking: bool = False
+    invalid_policy: str = "mask_and_exclude"
+    l2_counting: str = "per_step"
+    collision_counting: str = "any_to_t"
+    vad_point_probe_bug: bool = False
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "horizons_s", tuple(float(h) for h in self.horizons_s))
+        object.__setattr__(self, "occupancy_classes", tuple(self.occupancy_classes))
+        for name, value, allowed in (("yaw_mode", self.yaw_mode, YAW_MODES),
+                                     ("collision_method", self.collision_method, COLLISION_METHODS),
+                                     ("invalid_policy", self.invalid_policy, INVALID_POLICIES),
+                                     ("l2_counting", self.l2_counting, COUNTINGS[:2]),
+                                     ("collision_counting", self.collision_counting, COUNTINGS),
+                                     ("agent_steps", self.agent_steps, AGENT_STEPS),
+                                     ("short_step", self.short_step, ("hold", "zero"))):
+            if value not in allowed:
+                raise ValueError(f"PlanningConventions.{name}: {value!r} is not one of {allowed}")
+        if self.collision_method == "raster" and self.raster_style not in bev_raster.STYLES:
+            raise ValueError(f"PlanningConventions.raster_style: {self.raster_style!r} is not one of "
+                             f"{bev_raster.STYLES}")
+        for h in self.horizons_s:
+            k = h / self.dt_s
+            if h <= 0 or abs(k - round(k)) > 1e-9:
+                raise ValueError(f"PlanningConventions.horizons_s: {h} s is not a positive multiple of dt_s")
+
+    @property
+    def num_steps(self) -> int:
+        """Steps scored: up to the longest horizon."""
+        return int(round(max(self.horizons_s) / self.dt_s))
+
+    def steps_of(self, horizon_s: float) -> int:
+        return int(round(horizon_s / self.dt_s))
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["horizons_s"] = list(self.horizons_s)
+        d["occupancy_classes"] = list(self.occupancy_classes)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "PlanningConventions":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"PlanningConventions: unknown fields {sorted(unknown)}")
+        return cls(**d)
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "PlanningConventions":
+        """A named preset (``protocols/planning/<name>.json``), optionally with fields overridden."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown planning preset {name!r}; expected one of {PRESETS}")
+        text = resources.files("vatools.metrics").joinpath("protocols", "planning", f"{name}.json").read_text()
+        return dataclasses.replace(cls.from_dict(json.loads(text)), **overrides)
+
+    def counts_as_obstacle(self, category: str) -> bool:
+        return any(category.startswith(c) if c.endswith(".") else category == c for c in self.occupancy_classes)
+
+
+@dataclass(frozen=True)
+class Agents:
+    """Agent boxes for a batch (shapes in the module docstring); a plain mapping works as well."""
+
+    xy: np.ndarray
+    yaw: np.ndarray
+    size: np.ndarray
+    category: np.ndarray
+    valid: np.ndarray
+
+    def __getitem__(self, key):
+        return getattr(self, key)
+
+
+@dataclass
+class OpenLoopResult:
+    """Per-sample arrays and the summary of :func:`open_loop_metrics`."""
+
+    per_sample: dict
+    summary: dict
+    conventions: PlanningConventions
+
+
+def _as_conventions(conventions) -> PlanningConventions:
+    if isinstance(conventions, PlanningConventions):
+        return conventions
+    if isinstance(conventions, str):
+        return PlanningConventions.preset(conventions)
+    raise TypeError(f"conventions must be a preset name or PlanningConventions, got {type(conventions).__name__}")
+
+
+def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
+    def arr(name, value, shape, dtype=np.float64):
+        a = np.asarray(value, dtype=dtype)
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+            raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
+        return a
+
+    gt = arr("gt_xy", gt_xy, (None, None, 2))
+    N, T_in = gt.shape[:2]
+    if T_in < T:
+        raise ValueError(f"gt_xy: {T_in} steps, the conventions need {T}")
+    pred = arr("pred_xy", pred_xy, (N, None, 2))
+    if pred.shape[1] < T:
+        raise ValueError(f"pred_xy: shape {pred.shape} has fewer than {T} steps")
+    valid = arr("gt_valid", gt_valid, (N, T_in), bool) if gt_valid is not None else np.ones((N, T_in), bool)
+    pred, gt, valid = pred[:, :T], gt[:, :T], valid[:, :T]
+    if not np.isfinite(pred).all():
+        n, k = np.argwhere(~np.isfinite(pred).all(-1))[0]
+        raise ValueError(f"pred_xy: non-finite value at sample {n}, step {k} (shape {pred.shape})")
+    if not np.isfinite(gt[valid]).all():
+        n, k = np.argwhere(~np.isfinite(gt).all(-1) & valid)[0]
+        raise ValueError(f"gt_xy: non-finite value at a valid step: sample {n}, step {k} (shape {gt.shape})")
+    yaws = []
+    for name, y, ref in (("pred_yaw", pred_yaw, pred), ("gt_yaw", gt_yaw, gt)):
+        if y is None:
+            yaws.append(None)
+            continue
+        y = arr(name, y, (N, None))
+        if y.shape[1] < T:
+            raise ValueError(f"{name}: shape {y.shape} has fewer than {T} steps")
+        y = y[:, :T]
+        if not np.isfinite(y[valid] if name == "gt_yaw" else y).all():
+            raise ValueError(f"{name}: non-finite values (shape {y.shape})")
+        yaws.append(y)
+    if agents is None or (isinstance(agents, Mapping) and not agents):
+        raise ValueError("agents: empty; pass arrays with A = 0 (e.g. xy of shape (N, 0, T+1, 2)) for samples "
+                         "without agents")
+    missing = [k for k in ("xy", "yaw", "size", "category", "valid") if not _has(agents, k)]
+    if missing:
+        raise ValueError(f"agents: missing keys {missing}")
+    a_xy = arr("agents['xy']", agents["xy"], (N, None, None, 2))
+    A, S = a_xy.shape[1:3]
+    if S < T + 1:
+        raise ValueError(f"agents['xy']: shape {a_xy.shape} has fewer than T+1 = {T + 1} steps")
+    a_yaw = arr("agents['yaw']", agents["yaw"], (N, A, S))
+    a_size = arr("agents['size']", agents["size"], (N, A, 2))
+    a_valid = arr("agents['valid']", agents["valid"], (N, A, S), bool)
+    cat = np.asarray(agents["category"], dtype=object)
+    if cat.shape != (N, A):
+        raise ValueError(f"agents['category']: expected shape ({N}, {A}), got {cat.shape}")
+    a_xy, a_yaw, a_valid = a_xy[:, :, :T + 1], a_yaw[:, :, :T + 1], a_valid[:, :, :T + 1]
+    bad = a_valid & ~(np.isfinite(a_xy).all(-1) & np.isfinite(a_yaw))
+    if bad.any():
+        n, a, k = np.argwhere(bad)[0]
+        raise ValueError(f"agents: non-finite box at sample {n}, agent {a}, step {k} (xy shape {a_xy.shape})")
+    used = a_valid.any(-1)
+    if (used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1))).any():
+        n, a = np.argwhere(used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1)))[0]
+        raise ValueError(f"agents['size']: sample {n}, agent {a} has size {a_size[n, a].tolist()} (shape {a_size.shape})")
+    unknown = set(cat.ravel().tolist()) - set(NUSCENES_CATEGORIES) - {""}
+    bad = np.isin(cat, list(unknown)) if unknown else np.zeros(cat.shape, bool)
+    bad |= (cat == "") & used
+    if bad.any():
+        n, a = np.argwhere(bad)[0]
+        raise ValueError(f"agents['category']: unknown category {cat[n, a]!r} at sample {n}, agent {a} "
+                         f"(shape {cat.shape}); expected nuScenes names such as 'vehicle.car'")
+    return pred, gt, valid, yaws, (a_xy, a_yaw, a_size, cat, a_valid)
+
+
+def _has(agents, key) -> bool:
+    try:
+        agents[key]
+    except (KeyError, AttributeError, TypeError):
+        return False
+    return True
+
+
+def _agent_active(conv: PlanningConventions, cat, a_valid) -> np.ndarray:
+    """``(N, A, T+1)``: which agent boxes are obstacles at each step under ``conv``."""
+    obstacles = [c for c in set(cat.ravel().tolist()) if c and conv.counts_as_obstacle(c)]
+    is_obstacle = np.isin(cat, obstacles) if obstacles else np.zeros(cat.shape, bool)
+    active = a_valid & is_obstacle[..., None]
+    if conv.agent_steps == "seen_now":
+        active &= a_valid[..., :1]
+    elif conv.agent_steps == "tracked_from_now":
+        active &= np.cumprod(a_valid, axis=-1).astype(bool)
+    return active
+
+
+def _headings(conv: PlanningConventions, xy, given):
+    if conv.yaw_mode == "none":
+        return np.zeros(xy.shape[:2]), "none"
+    if conv.yaw_mode == "given" and given is not None:
+        return given, "given"
+    return headings_from_waypoints(xy, min_step_m=conv.min_step_m, short_step=conv.short_step), "waypoint_deltas"
+
+
+def _exact_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True):
+    """Box and point collision ``(N, T)`` with exact oriented boxes (SAT on nearby agents only)."""
+    c, s = np.cos(heading), np.sin(heading)
+    ego = np.stack([xy[..., 0] + c * conv.ego_offset_m, xy[..., 1] + s * conv.ego_offset_m, heading,
+                    np.full(heading.shape, conv.ego_length_m), np.full(heading.shape, conv.ego_width_m)], -1)
+    steps = agent_boxes[:, :, 1:]                                     # (N, A, T, 5)
+    act = active[:, :, 1:]
+    r_agent = 0.5 * np.hypot(steps[..., 3], steps[..., 4])
+    r_ego = 0.5 * np.hypot(conv.ego_length_m, conv.ego_width_m)
+    box = np.zeros(heading.shape, bool)
+    point = np.zeros(heading.shape, bool)
+    for query, reach_extra, out in ((ego[..., :2], r_ego, box), (xy, 0.0, point)):
+        d2 = (steps[..., 0] - query[:, None, :, 0]) ** 2 + (steps[..., 1] - query[:, None, :, 1]) ** 2
+        n, a, t = np.nonzero(act & (d2 < (r_agent + reach_extra) ** 2))
+        if n.size == 0:
+            continue
+        if out is box:
+            hit = boxes_overlap(ego[n, t], steps[n, a, t])
+        else:
+            hit = point_in_box(xy[n, t, 0], xy[n, t, 1], steps[n, a, t])
+        out[n[hit], t[hit]] = True
+    return box, point
+
+
+def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True):
+    """Box and point collision ``(N, T)`` by the legacy BEV-raster rules of ``conv.raster_style``."""
+    style = conv.raster_style
+    steps, act = agent_boxes[:, :, 1:], active[:, :, 1:]
+    heading = heading if style == "bevplanner" else None
+    rc = bev_raster.footprint_cells(style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m)
+    centre, radius = bev_raster.footprint_bounds(style, xy, heading, conv.ego_length_m, conv.ego_width_m,
+                                                 conv.ego_offset_m)
+    corners = bev_raster.footprint_corner_cells(rc)
+
+    def ego_cells(n, t, corners_only):
+        return bev_raster.ego_cells(style, xy[n, t], None if heading is None else heading[n, t],
+                                    corners if corners_only else rc)
+
+    box = bev_raster.occupancy_hits(style, steps, act, centre, radius, ego_cells)
+    if not with_point:
+        return box, None
+    probe, inside = bev_raster.probe_cells(style, xy, vad_point_probe_bug=conv.vad_point_probe_bug)
+    p_centre = bev_raster.cells_to_ego(style, probe[:, :, 0].astype(np.float64))
+    p_radius = np.full(xy.shape[:2], bev_raster.grid_of(style).dx)
+    point = bev_raster.occupancy_hits(style, steps, act, p_centre, p_radius, lambda n, t, _: probe[n, t]) & inside
+    return box, point
+
+
+def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
+                       gt_yaw=None) -> tuple[dict, PlanningConventions]:
+    """Per-sample ``(N, T)`` arrays: ``l2`` (NaN at invalid steps), ``box_collision``, ``point_collision``
+    (after GT masking if the conventions mask), ``gt_box_collision``, ``valid``; plus ``yaw_source``."""
+    conv = _as_conventions(conventions)
+    T = conv.num_steps
+    pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid) = _check_inputs(
+        pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T)
+    active = _agent_active(conv, cat, a_valid)
+    size = np.broadcast_to(a_size[:, :, None, :], a_xy.shape)
+    agent_boxes = np.concatenate([a_xy, a_yaw[..., None], size], -1)          # (N, A, T+1, 5)
+    pred_heading, yaw_source = _headings(conv, pred, p_yaw)
+    gt_heading, _ = _headings(conv, np.where(valid[..., None], gt, 0.0), g_yaw)
+    check = _exact_collisions if conv.collision_method == "exact" else _raster_collisions
+    box, point = check(conv, pred, pred_heading, agent_boxes, active)
+    gt_box, _ = check(conv, np.where(valid[..., None], gt, 0.0), gt_heading, agent_boxes, active,
+                      with_point=False)
+    gt_box &= valid
+    if conv.gt_masking:
+        box &= ~gt_box
+        point &= ~gt_box
+    l2 = np.where(valid, np.sqrt(((pred - gt) ** 2).sum(-1)), np.nan)
+    return {"l2": l2, "box_collision": box & valid, "point_collision": point & valid, "gt_box_collision": gt_box,
+            "valid": valid, "yaw_source": yaw_source}, conv
+
+
+class OpenLoopAccumulator:
+    """Streaming open-loop metrics: float64 sums and integer counts per horizon, merged by addition.
+
+    ``update`` takes the same arguments as :func:`open_loop_metrics` and returns its per-sample arrays;
+    ``compute`` returns the summary; ``merge`` adds another accumulator's state (shards on any executor).
+    """
+
+    name = "open_loop_planning"
+
+    def __init__(self, conventions="vatools"):
+        self.conventions = _as_conventions(conventions)
+        self.reset()
+
+    def reset(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+        self.num_samples = 0
+        self.num_used = 0
+        self.num_gt_collisions = 0
+
+    def _add(self, key, values: np.ndarray, used: np.ndarray) -> None:
+        self.sums[key] = self.sums.get(key, 0.0) + float(np.asarray(values, np.float64)[used].sum())
+        self.counts[key] = self.counts.get(key, 0) + int(used.sum())
+
+    def update(self, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None, gt_yaw=None) -> dict:
+        per, conv = per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, conventions=self.conventions,
+                                       pred_yaw=pred_yaw, gt_yaw=gt_yaw)
+        valid = per["valid"]
+        N, T = valid.shape
+        full = valid.all(1)
+        # a sample is used when it contributes to at least one value (the shortest horizon's step)
+        used_any = {"drop": full, "mask_and_count": np.ones(N, bool),
+                    "mask_and_exclude": valid[:, conv.steps_of(min(conv.horizons_s)) - 1]}[conv.invalid_policy]
+        l2 = np.where(valid, per["l2"], 0.0)
+        box = per["box_collision"].astype(np.float64)
+        point = per["point_collision"].astype(np.float64)
+        for h in conv.horizons_s:
+            K = conv.steps_of(h)
+            tag = f"{h:g}s"
+            if conv.invalid_policy == "drop":
+                at = upto = full
+            elif conv.invalid_policy == "mask_and_count":
+                at = upto = np.ones(N, bool)
+            else:
+                at, upto = valid[:, K - 1], valid[:, :K].all(1)
+            self._add(f"l2_at_{tag}", l2[:, K - 1], at)
+            self._add(f"l2_avg_to_{tag}", l2[:, :K].mean(1), upto)
+            self._add(f"collision_at_{tag}", box[:, K - 1], at)
+            self._add(f"collision_avg_to_{tag}", box[:, :K].mean(1), upto)
+            self._add(f"collision_any_to_{tag}", box[:, :K].max(1), upto)
+            self._add(f"point_collision_at_{tag}", point[:, K - 1], at)
+            self._add(f"point_collision_avg_to_{tag}", point[:, :K].mean(1), upto)
+        self.num_samples += N
+        self.num_used += int(used_any.sum())
+        self.num_gt_collisions += int(per["gt_box_collision"].any(1).sum())
+        per["used"] = used_any
+        return per
+
+    def merge(self, other: "OpenLoopAccumulator") -> "OpenLoopAccumulator":
+        if other.conventions != self.conventions:
+            raise ValueError("cannot merge accumulators with different planning conventions")
+        for k, v in other.sums.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+            self.counts[k] = self.counts.get(k, 0) + other.counts[k]
+        self.num_samples += other.num_samples
+        self.num_used += other.num_used
+        self.num_gt_collisions += other.num_gt_collisions
+        return self
+
+    def compute(self) -> dict:
+        conv = self.conventions
+        out: dict = {}
+        for k in sorted(self.sums):
+            out[k] = self.sums[k] / self.counts[k] if self.counts[k] else float("nan")
+        tags = [f"{h:g}s" for h in conv.horizons_s]
+        for family in ("l2_at", "l2_avg_to", "collision_at", "collision_avg_to", "collision_any_to",
+                       "point_collision_at", "point_collision_avg_to"):
+            out[f"{family}_avg"] = float(np.mean([out[f"{family}_{t}"] for t in tags])) if tags else float("nan")
+        out["n"] = {k: self.counts[k] for k in sorted(self.counts)}
+        out["num_samples"] = self.num_samples
+        out["num_used"] = self.num_used
+        out["num_gt_collisions"] = self.num_gt_collisions
+        l2_key = "l2_at" if conv.l2_counting == "per_step" else "l2_avg_to"
+        col_key = {"per_step": "collision_at", "average_to_t": "collision_avg_to",
+                   "any_to_t": "collision_any_to"}[conv.collision_counting]
+        reported = {}
+        for h, t in zip(conv.horizons_s, tags):
+            reported[f"L2@{h:g}s"] = out[f"{l2_key}_{t}"]
+        reported["L2@avg"] = out[f"{l2_key}_avg"]
+        for h, t in zip(conv.horizons_s, tags):
+            reported[f"Col@{h:g}s"] = out[f"{col_key}_{t}"]
+        reported["Col@avg"] = out[f"{col_key}_avg"]
+        out["reported"] = reported
+        out["reported_as"] = {"L2": l2_key, "Col": col_key}
+        return out
+
+    def state_dict(self) -> dict:
+        return {"conventions": self.conventions.to_dict(), "sums": dict(self.sums), "counts": dict(self.counts),
+                "num_samples": self.num_samples, "num_used": self.num_used,
+                "num_gt_collisions": self.num_gt_collisions}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.conventions = PlanningConventions.from_dict(state["conventions"])
+        self.sums = dict(state["sums"])
+        self.counts = dict(state["counts"])
+        self.num_samples = int(state["num_samples"])
+        self.num_used = int(state["num_used"])
+        self.num_gt_collisions = int(state["num_gt_collisions"])
+
+
+def open_loop_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
+                      gt_yaw=None) -> OpenLoopResult:
+    """L2 and collision of predicted trajectories under ``conventions`` (a preset name or object).
+
+    Returns:
+        OpenLoopResult with ``per_sample`` (``l2``, ``box_collision``, ``point_collision``,
+        ``gt_box_collision``, ``valid`` as ``(N, T)``; ``used (N,)``) and ``summary`` (``l2_at_1s`` …,
+        ``l2_avg_to_*``, ``collision_at_*``, ``collision_avg_to_*``, ``collision_any_to_*``, their ``*_avg``,
+        ``num_samples``, ``num_used``, ``num_gt_collisions`` and ``reported``: the preset's headline numbers
+        ``L2@1s … L2@avg``, ``Col@1s … Col@avg``).
+
+    Example:
+        >>> import numpy as np
+        >>> gt = np.cumsum(np.full((1, 6, 2), [2.0, 0.0]), axis=1)
+        >>> none = {"xy": np.zeros((1, 0, 7, 2)), "yaw": np.zeros((1, 0, 7)), "size": np.zeros((1, 0, 2)),
+        ...         "category": np.zeros((1, 0), object), "valid": np.zeros((1, 0, 7), bool)}
+        >>> r = open_loop_metrics(gt + [0.0, 0.3], gt, None, none)
+        >>> round(r.summary["l2_at_3s"], 6), r.summary["collision_any_to_3s"]
+        (0.3, 0.0)
+    """
+    acc = OpenLoopAccumulator(conventions)
+    per = acc.update(pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)
+    return OpenLoopResult(per, acc.compute(), acc.conventions)
 
 
 def l2_per_step(pred_xy, gt_xy, gt_valid=None) -> np.ndarray:
     """Euclidean distance ``(N, T)`` between predicted and GT positions; NaN where ``gt_valid`` is False."""
-    gt = _check_xy("gt_xy", gt_xy)
-    pred = _check_xy("pred_xy", pred_xy, gt.shape)
-    if not np.isfinite(pred).all():
-        n, k, _ = np.argwhere(~np.isfinite(pred))[0]
-        raise ValueError(f"pred_xy: non-finite value at sample {n}, step {k}")
+    pred = np.asarray(pred_xy, np.float64)
+    gt = np.asarray(gt_xy, np.float64)
+    if pred.shape != gt.shape or gt.ndim != 3 or gt.shape[-1] != 2:
+        raise ValueError(f"pred_xy {pred.shape} and gt_xy {gt.shape} must both be (N, T, 2)")
     valid = np.ones(gt.shape[:2], bool) if gt_valid is None else np.asarray(gt_valid, bool)
-    if valid.shape != gt.shape[:2]:
-        raise ValueError(f"gt_valid: shape {valid.shape} does not match {gt.shape[:2]}")
-    d = np.sqrt(((pred - gt) ** 2).sum(-1))
-    return np.where(valid, d, np.nan)
-
-
-class L2Accumulator:
-    """Streaming per-step mean L2: state is per-step sums and counts (float64), merged by addition."""
-
-    name = "l2"
-    unit = "m"
-    higher_is_better = False
-
-    def __init__(self, horizon: int):
-        self.horizon = int(horizon)
-        self.reset()
-
-    def reset(self) -> None:
-        self.sum = np.zeros(self.horizon)
-        self.count = np.zeros(self.horizon, dtype=np.int64)
-
-    def update(self, pred_xy, gt_xy, gt_valid=None) -> np.ndarray:
-        d = l2_per_step(pred_xy, gt_xy, gt_valid)
-        if d.shape[1] != self.horizon:
-            raise ValueError(f"expected {self.horizon} steps, got {d.shape[1]}")
-        ok = np.isfinite(d)
-        self.sum += np.where(ok, d, 0.0).sum(0)
-        self.count += ok.sum(0)
-        return d
-
-    def merge(self, other: "L2Accumulator") -> "L2Accumulator":
-        if other.horizon != self.horizon:
-            raise ValueError("cannot merge accumulators of different horizons")
-        self.sum += other.sum
-        self.count += other.count
-        return self
-
-    def compute(self) -> np.ndarray:
-        """Mean L2 per step ``(T,)``; NaN for a step no sample reaches."""
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(self.count > 0, self.sum / np.maximum(self.count, 1), np.nan)
-
-    def state_dict(self) -> dict:
-        return {"horizon": self.horizon, "sum": self.sum.copy(), "count": self.count.copy()}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.horizon = int(state["horizon"])
-        self.sum = np.asarray(state["sum"], np.float64).copy()
-        self.count = np.asarray(state["count"], np.int64).copy()
+    return np.where(valid, np.sqrt(((pred - gt) ** 2).sum(-1)), np.nan)

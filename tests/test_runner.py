@@ -13,22 +13,29 @@ OPTS = {"scenes": 5, "seed": 1}
 
 
 def test_ground_truth_scores_zero(tmp_path):
-    r = evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "gt")
-    for name in ("l2_at_1s", "l2_at_2s", "l2_at_3s", "l2_at_4s", "l2_avg"):
-        assert r.value(name) == 0.0
+    r = evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "gt", planning="all")
+    for name in ("l2_at_1s", "l2_at_2s", "l2_at_3s", "l2_avg_to_3s", "L2@avg", "stp3_legacy/L2@3s"):
+        assert r.value(name) == 0.0, name
+    # the synthetic world's ego never hits anything: no GT collisions, so the oracle never collides either
+    assert r.summary["protocols"]["planning"]["num_gt_collisions"] == 0
+    assert r.value("collision_any_to_3s") == 0.0 and r.value("uniad_legacy/Col@3s") == 0.0
     summary = json.loads((tmp_path / "gt" / "summary.json").read_text())
     assert summary["metrics"]["l2_at_1s"] == {"value": 0.0, "unit": "m", "higher_is_better": False,
-                                              "n": r.metrics["l2_at_1s"]["n"], "protocol": "l2_per_step"}
+                                              "n": r.metrics["l2_at_1s"]["n"], "protocol": "vatools"}
+    assert summary["protocols"]["planning"]["conventions"]["collision_method"] == "exact"
+    assert [p["name"] for p in summary["protocols"]["planning"]["also"]] == ["stp3_legacy", "uniad_legacy",
+                                                                            "vad_legacy", "bevplanner_legacy"]
     assert summary["dataset"]["num_samples"] == len(r.per_sample)
     assert (tmp_path / "gt" / "config.json").exists()
 
 
 def test_constant_velocity_grows_with_horizon(tmp_path):
     r = evaluate("constant_velocity", "synthetic", dataset_options=OPTS)
-    values = [r.value(f"l2_at_{t}s") for t in (1, 2, 3, 4)]
+    values = [r.value(f"l2_at_{t}s") for t in (1, 2, 3)]
     assert values[0] > 0 and all(b > a for a, b in zip(values, values[1:]))
-    # the 4 s value is averaged over fewer samples (truncated futures at scene ends are not scored)
-    assert r.metrics["l2_at_4s"]["n"] < r.metrics["l2_at_1s"]["n"]
+    # any-collision-up-to-t can only grow with t
+    cols = [r.value(f"collision_any_to_{t}s") for t in (1, 2, 3)]
+    assert cols == sorted(cols)
 
 
 def test_per_sample_matches_hand_computation():
@@ -39,6 +46,10 @@ def test_per_sample_matches_hand_computation():
     # constant velocity: position at step k is k * 0.5 s * (vx, vy)
     expect = np.hypot(*(2 * 0.5 * s.ego_velocity - s.trajectory[1, :2]))
     assert np.isclose(r.per_sample[0]["l2_1s"], expect)
+    # the headline number is the mean of the per-sample values over the samples valid at that step
+    rows = [row for row in r.per_sample if row["valid_steps"] >= 6]
+    assert np.isclose(r.value("l2_at_3s"), np.mean([row["l2_3s"] for row in rows]))
+    assert r.metrics["l2_at_3s"]["n"] == len(rows)
 
 
 def test_score_equals_evaluate(tmp_path):
@@ -77,6 +88,6 @@ def test_cli_score_and_evaluate(tmp_path, capsys):
     assert main(["score", str(tmp_path / "a" / "predictions.parquet"), "--scenes", "5", "--seed", "1",
                  "--out", str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
-    assert "l2_at_3s" in out and "constant_velocity" in out
+    assert "L2@3s" in out and "constant_velocity" in out and "'vatools'" in out
     assert main(["evaluate", "--model", "nope", "--scenes", "5"]) == 2
     assert "unknown model 'nope'" in capsys.readouterr().err

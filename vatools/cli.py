@@ -19,6 +19,12 @@ def _add_dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="synthetic world seed / random seed (default 0)")
 
 
+def _add_planning_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planning", default="vatools", type=lambda v: v.split(",") if "," in v else v,
+                   help="planning preset(s), comma-separated, first = headline: vatools (default), stp3_legacy, "
+                        "uniad_legacy, vad_legacy, bevplanner_legacy, or 'all'")
+
+
 def _dataset_options(args) -> dict:
     opts = {}
     if args.dataset == "synthetic":
@@ -29,10 +35,13 @@ def _dataset_options(args) -> dict:
 
 
 def _print_summary(result) -> None:
-    from .tables import metrics_table
+    from .tables import markdown_table
 
-    names = [n for n in result.metrics]
-    print(metrics_table([(result.summary["model"]["name"], result.summary)], names))
+    planning = result.summary["protocols"]["planning"]
+    print(f"planning protocol {planning['name']!r}: {planning['num_used']} of {planning['num_samples']} samples "
+          "used; L2 in m, Col in %")
+    print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows([(result.summary["model"]["name"],
+                                                                       result.summary)]), digits=2))
     if result.out_dir is not None:
         print(f"run directory: {result.out_dir}")
 
@@ -41,7 +50,7 @@ def cmd_evaluate(args) -> int:
     from .runner import evaluate
 
     result = evaluate(args.model, args.dataset, out=args.out, split=args.split, root=args.root, mode=args.mode,
-                      batch_size=args.batch_size, horizon=args.horizon, checkpoint=args.checkpoint,
+                      batch_size=args.batch_size, planning=args.planning, checkpoint=args.checkpoint,
                       dataset_options=_dataset_options(args), overwrite=args.overwrite)
     _print_summary(result)
     return 0
@@ -51,7 +60,7 @@ def cmd_score(args) -> int:
     from .runner import score
 
     result = score(args.predictions, args.dataset, out=args.out, split=args.split, root=args.root,
-                   horizon=args.horizon, allow_missing=args.allow_missing, dataset_options=_dataset_options(args),
+                   planning=args.planning, allow_missing=args.allow_missing, dataset_options=_dataset_options(args),
                    overwrite=args.overwrite)
     _print_summary(result)
     return 0
@@ -94,21 +103,37 @@ def cmd_ls(args) -> int:
     return 0
 
 
+PLANNING_COLUMNS = ("L2@1s", "L2@2s", "L2@3s", "L2@avg", "Col@1s", "Col@2s", "Col@3s", "Col@avg")
+
+
+def planning_rows(runs) -> list[list]:
+    """Table rows of the headline planning numbers; collision in percent, as papers print it."""
+    rows = []
+    for label, summary in runs:
+        m = summary["metrics"]
+        rows.append([label, *[None if m[c]["value"] is None else m[c]["value"] * (100 if c.startswith("Col") else 1)
+                              for c in PLANNING_COLUMNS]])
+    return rows
+
+
 def cmd_demo(args) -> int:
     from .runner import evaluate
-    from .tables import metrics_table
+    from .tables import markdown_table
 
     out = Path(args.out)
     started = time.perf_counter()
     runs = []
     for model in ("constant_velocity", "ground_truth"):
-        result = evaluate(model, "synthetic", out=out / model, dataset_options={"scenes": args.scenes, "seed": args.seed},
-                          overwrite=True)
+        result = evaluate(model, "synthetic", out=out / model, planning=args.planning,
+                          dataset_options={"scenes": args.scenes, "seed": args.seed}, overwrite=True)
         runs.append((model, result.summary))
-    names = [n for n in runs[0][1]["metrics"]]
-    n = runs[0][1]["dataset"]["num_samples"]
-    print(f"vatools demo: synthetic benchmark, {args.scenes} scenes, {n} samples, seed {args.seed}")
-    print(metrics_table(runs, names))
+    summary = runs[0][1]
+    planning = summary["protocols"]["planning"]
+    print(f"vatools demo: synthetic benchmark, {args.scenes} scenes, {summary['dataset']['num_samples']} samples, "
+          f"seed {args.seed}")
+    print(f"open-loop planning, protocol {planning['name']!r} (L2 {planning['reported_as']['L2']}, "
+          f"collision {planning['reported_as']['Col']}, {planning['num_used']} samples used); L2 in m, Col in %")
+    print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows(runs), digits=2))
     print(f"run directories under {out}/ ({time.perf_counter() - started:.1f} s)")
     return 0
 
@@ -140,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="vatools-demo", help="output directory (default ./vatools-demo)")
     p.add_argument("--scenes", type=int, default=64, help="number of synthetic scenes (default 64)")
     p.add_argument("--seed", type=int, default=0)
+    _add_planning_arg(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("synth", help="render the synthetic benchmark into a folder dataset")
@@ -160,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--mode", default="trajectory", choices=("trajectory", "video", "joint"))
     p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--horizon", type=int, default=None, help="number of future steps to score (default: all)")
+    _add_planning_arg(p)
     p.add_argument("--out", default=None, help="run directory to write")
     p.add_argument("--overwrite", action="store_true", help="replace a finished run in --out")
     _add_dataset_args(p)
@@ -168,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("score", help="score a predictions file (Parquet or JSON-lines)")
     p.add_argument("predictions")
-    p.add_argument("--horizon", type=int, default=None)
+    _add_planning_arg(p)
     p.add_argument("--allow-missing", action="store_true", help="score the predicted tokens, report the others")
     p.add_argument("--out", default=None)
     p.add_argument("--overwrite", action="store_true")

@@ -24,8 +24,6 @@ from .schema import Prediction, Sample
 
 log = logging.getLogger("vatools.runner")
 
-L2_PROTOCOL = "l2_per_step"
-
 
 def _progress(iterable, **kw):
     return tqdm(iterable, disable=not sys.stderr.isatty(), file=sys.stderr, **kw)
@@ -96,8 +94,8 @@ def _stack(samples: Sequence[Sample], predictions: Mapping[str, Prediction], hor
         if abs(p.dt_s - s.trajectory_dt_s) > 1e-9:
             raise PredictionsFileError(f"dt_s {p.dt_s} differs from the dataset's {s.trajectory_dt_s}",
                                        token=s.token, column="dt_s")
-        if len(p.trajectory) < horizon:
-            raise PredictionsFileError(f"{len(p.trajectory)} steps, the protocol scores {horizon}",
+        if len(p.trajectory) < horizon or s.horizon < horizon:
+            raise PredictionsFileError(f"{min(len(p.trajectory), s.horizon)} steps, the protocol scores {horizon}",
                                        token=s.token, column="trajectory")
         pred[i] = p.trajectory[:horizon]
         gt[i] = s.trajectory[:horizon]
@@ -105,35 +103,90 @@ def _stack(samples: Sequence[Sample], predictions: Mapping[str, Prediction], hor
     return pred, gt, valid
 
 
-def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
-                  horizon: int | None = None) -> tuple[dict, list[dict]]:
-    """Metric records and per-sample rows for trajectories (the planning metrics)."""
-    from vatools.metrics.planning import L2Accumulator
+def agents_arrays(samples: Sequence[Sample], horizon: int) -> dict:
+    """The planning metrics' agent arrays for ``samples``, padded to the largest agent count."""
+    A = max((len(s.agents) for s in samples if s.agents is not None), default=0)
+    N, S = len(samples), horizon + 1
+    out = {"xy": np.zeros((N, A, S, 2)), "yaw": np.zeros((N, A, S)), "size": np.ones((N, A, 2)),
+           "category": np.full((N, A), "", dtype=object), "valid": np.zeros((N, A, S), bool)}
+    for i, s in enumerate(samples):
+        a = s.agents
+        if a is None or len(a) == 0:
+            continue
+        m = len(a)
+        out["xy"][i, :m] = np.nan_to_num(a.centers[:S].transpose(1, 0, 2))
+        out["yaw"][i, :m] = np.nan_to_num(a.yaw[:S].T)
+        out["valid"][i, :m] = a.valid[:S].T
+        first = np.argmax(a.valid, axis=0)  # the size at each track's first valid step
+        out["size"][i, :m] = a.size[first, np.arange(m)]
+        out["category"][i, :m] = a.category
+    return out
 
-    horizon = horizon or min(s.horizon for s in samples)
-    dt = samples[0].trajectory_dt_s
-    pred, gt, valid = _stack(samples, predictions, horizon)
-    acc = L2Accumulator(horizon)
-    per_step = acc.update(pred[..., :2], gt[..., :2], valid)
-    means = acc.compute()
+
+def planning_conventions(preset: str, loader=None):
+    """The named planning preset; the ``vatools`` preset takes the dataset's own ego box when it declares one."""
+    import dataclasses
+
+    from vatools.metrics.planning import PlanningConventions
+
+    conv = PlanningConventions.preset(preset)
+    ego = getattr(loader, "ego_box", None)
+    if preset == "vatools" and ego:
+        conv = dataclasses.replace(conv, ego_length_m=ego["length_m"], ego_width_m=ego["width_m"],
+                                   ego_offset_m=ego["offset_m"])
+    return conv
+
+
+def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
+                  conventions=None, extra_conventions=()) -> tuple[dict, list[dict], dict]:
+    """Metric records, per-sample rows and the protocol record of the open-loop planning metrics."""
+    from vatools.metrics.planning import PlanningConventions, open_loop_metrics
+
+    conv = conventions if conventions is not None else PlanningConventions.preset("vatools")
+    T = conv.num_steps
+    pred, gt, valid = _stack(samples, predictions, T)
+    agents = agents_arrays(samples, T)
+    result = open_loop_metrics(pred[..., :2], gt[..., :2], valid, agents, conventions=conv,
+                               pred_yaw=pred[..., 2], gt_yaw=gt[..., 2])
+    summary, per = result.summary, result.per_sample
     metrics = {}
-    seconds = [k for k in range(1, horizon + 1) if abs((k * dt) % 1.0) < 1e-9]
-    for k in seconds:
-        t = int(round(k * dt))
-        metrics[f"l2_at_{t}s"] = metric_entry(means[k - 1], unit="m", higher_is_better=False,
-                                              n=int(acc.count[k - 1]), protocol=L2_PROTOCOL)
-    if seconds:
-        metrics["l2_avg"] = metric_entry(float(np.nanmean(means[[k - 1 for k in seconds]])), unit="m",
-                                         higher_is_better=False, n=int(acc.count[seconds[-1] - 1]),
-                                         protocol=L2_PROTOCOL, over=[f"l2_at_{int(round(k * dt))}s" for k in seconds])
+    for key, value in summary.items():
+        if not isinstance(value, float):
+            continue
+        is_l2 = key.startswith("l2")
+        n = summary["n"].get(key, summary["n"].get(key.replace("_avg", "_" + f"{max(conv.horizons_s):g}s"), 0))
+        metrics[key] = metric_entry(value, unit="m" if is_l2 else "fraction", higher_is_better=False, n=n,
+                                    protocol=conv.name)
+    for name, value in summary["reported"].items():
+        metrics[name] = metric_entry(value, unit="m" if name.startswith("L2") else "fraction",
+                                     higher_is_better=False, n=summary["num_used"], protocol=conv.name)
+    protocol = {"name": conv.name, "version": conv.version, "conventions": conv.to_dict(),
+                "num_samples": summary["num_samples"], "num_used": summary["num_used"],
+                "num_gt_collisions": summary["num_gt_collisions"], "yaw_source": per["yaw_source"],
+                "reported_as": summary["reported_as"]}
+    extra = []
+    for other in extra_conventions:
+        r = open_loop_metrics(pred[..., :2], gt[..., :2], valid, agents, conventions=other,
+                              pred_yaw=pred[..., 2], gt_yaw=gt[..., 2]).summary
+        for name, value in r["reported"].items():
+            metrics[f"{other.name}/{name}"] = metric_entry(value, unit="m" if name.startswith("L2") else "fraction",
+                                                           higher_is_better=False, n=r["num_used"], protocol=other.name)
+        extra.append({"name": other.name, "version": other.version, "conventions": other.to_dict()})
+    if extra:
+        protocol["also"] = extra
+    dt = conv.dt_s
     rows = []
     for i, s in enumerate(samples):
         row = {"token": s.token, "scene": s.scene, "command": s.command,
-               "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i].sum())}
-        for k in range(horizon):
-            row[f"l2_{(k + 1) * dt:g}s"] = float(per_step[i, k])
+               "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i].sum()), "used": bool(per["used"][i])}
+        for k in range(T):
+            t = f"{(k + 1) * dt:g}s"
+            row[f"l2_{t}"] = float(per["l2"][i, k])
+            row[f"collision_{t}"] = bool(per["box_collision"][i, k])
+            row[f"gt_collision_{t}"] = bool(per["gt_box_collision"][i, k])
+        row["collision_any"] = bool(per["box_collision"][i].any())
         rows.append(row)
-    return metrics, rows
+    return metrics, rows, protocol
 
 
 def _check_out(out, overwrite: bool) -> Path | None:
@@ -156,10 +209,14 @@ def _finish(summary, metrics, rows, predictions, out) -> RunResult:
 
 
 def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None, mode: str = "trajectory",
-             batch_size: int = 64, horizon: int | None = None, checkpoint=None, tokens=None,
+             batch_size: int = 64, planning: Sequence[str] | str = "vatools", checkpoint=None, tokens=None,
              model_options: dict | None = None, dataset_options: dict | None = None,
              overwrite: bool = False) -> RunResult:
-    """Run ``model`` (a name or an object) on ``dataset`` (a name or a loader) and score it."""
+    """Run ``model`` (a name or an object) on ``dataset`` (a name or a loader) and score it.
+
+    ``planning`` names the planning preset(s): the first is the headline protocol, the others are reported
+    beside it as ``<preset>/L2@1s`` …; ``"all"`` scores every preset.
+    """
     out = _check_out(out, overwrite)
     model_options = dict(model_options or {})
     if checkpoint is not None:
@@ -172,16 +229,19 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
     if not samples:
         raise ValueError(f"dataset {getattr(loader, 'name', loader)!r} has no samples to evaluate")
     predictions = predict_all(model, samples, mode=mode, batch_size=batch_size)
-    metrics, rows = score_samples(samples, predictions, horizon=horizon)
+    conv, extra = _planning(planning, loader)
+    metrics, rows, protocol = score_samples(samples, predictions, conventions=conv, extra_conventions=extra)
     summary = new_summary(model=_model_info(model, checkpoint), dataset=_dataset_info(loader, tokens),
-                          protocols={"planning": {"name": L2_PROTOCOL, "version": 1}},
-                          config={"command": "evaluate", "mode": mode, "batch_size": batch_size, "horizon": horizon})
+                          protocols={"planning": protocol},
+                          config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
+                                  "planning": [c.name for c in (conv, *extra)]})
     _record_failures(summary, loader)
     return _finish(summary, metrics, rows, predictions, out)
 
 
 def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None,
-          horizon: int | None = None, allow_missing: bool = False, dataset_options: dict | None = None,
+          planning: Sequence[str] | str = "vatools", allow_missing: bool = False,
+          dataset_options: dict | None = None,
           overwrite: bool = False) -> RunResult:
     """Score a predictions file (or a ``{token: Prediction}`` mapping) against ``dataset``."""
     out = _check_out(out, overwrite)
@@ -202,17 +262,29 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
                                    "the rest and report them", path=source)
     tokens = [t for t in expected if t in predictions]
     samples = list(loader.iter_samples(tokens))
-    metrics, rows = score_samples(samples, predictions, horizon=horizon)
+    conv, extra = _planning(planning, loader)
+    metrics, rows, protocol = score_samples(samples, predictions, conventions=conv, extra_conventions=extra)
     summary = new_summary(model={"name": "predictions", "distribution": None, "version": None,
                                  "checkpoint": source, "checkpoint_sha256": None},
                           dataset=_dataset_info(loader, [s.token for s in samples]),
-                          protocols={"planning": {"name": L2_PROTOCOL, "version": 1}},
-                          config={"command": "score", "predictions": source, "horizon": horizon,
-                                  "allow_missing": allow_missing})
+                          protocols={"planning": protocol},
+                          config={"command": "score", "predictions": source, "allow_missing": allow_missing,
+                                  "planning": [c.name for c in (conv, *extra)]})
     if missing:
         summary["missing_predictions"] = {"count": len(missing), "tokens": missing}
     _record_failures(summary, loader)
     return _finish(summary, metrics, rows, predictions, out)
+
+
+def _planning(planning, loader):
+    """Primary and extra planning conventions from preset names (``"all"`` = every preset, primary first)."""
+    from vatools.metrics.planning import PRESETS
+
+    names = [planning] if isinstance(planning, str) else list(planning)
+    if names == ["all"]:
+        names = list(PRESETS)
+    convs = [planning_conventions(n, loader) for n in names]
+    return convs[0], convs[1:]
 
 
 def _record_failures(summary: dict, loader) -> None:

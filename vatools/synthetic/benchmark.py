@@ -22,7 +22,8 @@ from tqdm import tqdm
 from ..atomic import atomic_write
 from ..paths import vatools_home
 from .samples import DATASET_NAME, default_camera, scene_samples
-from .world import SPLITS, TICK_DT_S, TICKS_PER_KEYFRAME, WORLD_VERSION, make_scene
+from .world import (EGO_LENGTH_M, EGO_REAR_OVERHANG_M, EGO_WIDTH_M, SPLITS, TICK_DT_S, TICKS_PER_KEYFRAME,
+                    WORLD_VERSION, make_scene)
 
 log = logging.getLogger("vatools.synthetic")
 
@@ -113,6 +114,8 @@ def write_benchmark(out, *, scenes: int = 64, seed: int = 0, fps: int = 2, image
         manifest = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "name": DATASET_NAME, "fps": fps,
                     "frame_dt_s": _stride(fps) * TICK_DT_S, "image_format": image_format, "splits": list(SPLITS),
                     "num_samples": len(rows), "num_scenes": scenes, "complete": True,
+                    "ego": {"length_m": EGO_LENGTH_M, "width_m": EGO_WIDTH_M,
+                            "offset_m": EGO_LENGTH_M / 2 - EGO_REAR_OVERHANG_M},
                     "generator": {"kind": "vatools.synthetic", "world_version": WORLD_VERSION, "seed": seed,
                                   "scenes": scenes, "width": width, "height": height,
                                   "keyframe_ticks": TICKS_PER_KEYFRAME, "video": video}}

@@ -1,0 +1,260 @@
+"""The BEV-raster collision checks of the legacy open-loop planners, rule for rule.
+
+Each legacy style rasterises GT agent boxes into an occupancy grid with ``cv2.fillPoly`` and probes the
+cells under the ego footprint (box collision) or under the waypoint (point collision). Inputs here are in
+vatools' ego frame (x forward, y left); the LiDAR-frame styles convert with ``x_l = -y``, ``y_l = x``.
+
+========== ====== ===== ============================== ====================================================
+style      grid   dx    label vertex -> cell            ego footprint cells at waypoint w
+========== ====== ===== ============================== ====================================================
+stp3       200²   0.5   round((p - bx + dx/2) / dx)    trunc(rc + (x, y) / dx); grid [forward, left]
+uniad      200²   0.5   same, LiDAR axes               trunc(rc + (y_l, x_l) / dx); grid [y_l, x_l]
+vad        200²   0.5   same, rows through diag(1,-1)  rows trunc(200 - (rc_f + y_l/dx)), cols trunc(rc_l + x_l/dx)
+bevplanner 1000²  0.1   trunc((p - bx) / dx)           footprint rotated by the waypoint heading, rounded
+                                                        half-to-even, then trunc(w/dx + rc); grid [left, forward]
+========== ====== ===== ============================== ====================================================
+
+``bx`` is the centre of the first cell (-49.75 at 0.5 m, -49.95 at 0.1 m). The footprint ``rc`` is the set
+of integer cell coordinates strictly inside the ego rectangle ``((±L/2 + offset, ±W/2) - bx) / dx`` (32
+cells at 0.5 m for the 4.084 x 1.85 m box with 0.5 m offset). Box cells outside the grid are clipped to its
+border; point probes outside the grid are skipped. The off-by-one-cell quirks of the anchors (labels
+rounded, probes truncated) are reproduced on purpose; ``vad_point_probe_bug`` reproduces VAD's ``-bx/2``
+point probe, which reads about 25 m forward and 25 m left of the waypoint.
+
+The occupancy is never materialised as full grids: each (sample, step) query draws only the agents whose
+polygons reach its cells, with the real ``cv2.fillPoly``, into a private tile of a shared canvas.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+STYLES = ("stp3", "uniad", "vad", "bevplanner")
+
+
+@dataclass(frozen=True)
+class Grid:
+    size: int
+    dx: float
+
+    @property
+    def bx(self) -> float:
+        return -self.size * self.dx / 2 + self.dx / 2
+
+
+GRID_05 = Grid(200, 0.5)
+GRID_01 = Grid(1000, 0.1)
+
+
+def grid_of(style: str) -> Grid:
+    return GRID_01 if style == "bevplanner" else GRID_05
+
+
+def _strict_inside_cells(lo, hi) -> np.ndarray:
+    """Integer points strictly inside the interval (lo, hi)."""
+    return np.arange(int(np.floor(lo)) + 1, int(np.ceil(hi)))
+
+
+def footprint_cells(style: str, length: float, width: float, offset: float) -> np.ndarray:
+    """``(C, 2)`` footprint cells ``(forward index, lateral index)`` of the ego rectangle at the origin."""
+    g = grid_of(style)
+    f = _strict_inside_cells((-length / 2 + offset - g.bx) / g.dx, (length / 2 + offset - g.bx) / g.dx)
+    l = _strict_inside_cells((-width / 2 - g.bx) / g.dx, (width / 2 - g.bx) / g.dx)
+    ff, ll = np.meshgrid(f, l, indexing="ij")
+    return np.stack([ff.ravel(), ll.ravel()], -1)
+
+
+def footprint_corner_cells(rc: np.ndarray) -> np.ndarray:
+    """The 4 corner cells of a rectangular footprint: every rule maps cells monotonically per axis (a
+    rotation then rounding or truncation), so these keep the row and column extremes of all cells."""
+    f, l = rc[:, 0], rc[:, 1]
+    return np.array([[f.min(), l.min()], [f.min(), l.max()], [f.max(), l.min()], [f.max(), l.max()]])
+
+
+def label_vertices(style: str, corners: np.ndarray) -> np.ndarray:
+    """Agent box corners ``(..., 4, 2)`` (ego frame) -> integer ``cv2.fillPoly`` vertices ``(col, row)``."""
+    g = grid_of(style)
+    x, y = corners[..., 0], corners[..., 1]
+    if style == "bevplanner":
+        cell = lambda p: np.trunc((p - g.bx) / g.dx)  # noqa: E731
+        return np.stack([cell(x), cell(y)], -1).astype(np.int64)  # grid [left, forward]: col = forward
+    cell = lambda p: np.rint((p - g.bx + g.dx / 2) / g.dx)  # noqa: E731  (round half to even)
+    if style == "stp3":
+        return np.stack([cell(y), cell(x)], -1).astype(np.int64)  # grid [forward, left]
+    x_l, y_l = -y, x
+    if style == "uniad":
+        return np.stack([cell(x_l), cell(y_l)], -1).astype(np.int64)  # grid [y_l, x_l]
+    if style == "vad":
+        return np.stack([cell(x_l), cell(-y_l)], -1).astype(np.int64)  # drawn through diag(1, -1)
+    raise ValueError(f"unknown raster style {style!r}; expected one of {STYLES}")
+
+
+def ego_cells(style: str, xy: np.ndarray, heading: np.ndarray | None, rc: np.ndarray) -> np.ndarray:
+    """Occupied cells ``(N, T, C, 2)`` as ``(row, col)`` of the ego footprint ``rc`` at waypoints ``xy``."""
+    g = grid_of(style)
+    x, y = xy[..., 0][..., None], xy[..., 1][..., None]
+    rf, rl = rc[:, 0].astype(np.float64), rc[:, 1].astype(np.float64)
+    if style == "stp3":
+        rows, cols = np.trunc(rf + x / g.dx), np.trunc(rl + y / g.dx)
+    elif style in ("uniad", "vad"):
+        x_l, y_l = -y, x
+        u = rf + y_l / g.dx
+        rows = np.trunc(u) if style == "uniad" else np.trunc(g.size - u)
+        cols = np.trunc(rl + x_l / g.dx)
+    elif style == "bevplanner":
+        theta = np.zeros(xy.shape[:2]) if heading is None else heading
+        c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
+        shift = g.bx / g.dx  # -499.5
+        of, ol = rf + shift, rl + shift
+        rot_f = np.rint(c * of - s * ol - shift)
+        rot_l = np.rint(s * of + c * ol - shift)
+        fwd = np.trunc(x / g.dx + rot_f)
+        lat = np.trunc(y / g.dx + rot_l)
+        rows, cols = lat, fwd  # grid [left, forward]
+    else:
+        raise ValueError(f"unknown raster style {style!r}")
+    cells = np.stack([rows, cols], -1).astype(np.int64)
+    return np.clip(cells, 0, g.size - 1)
+
+
+def probe_cells(style: str, xy: np.ndarray, *, vad_point_probe_bug: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Point-probe cells ``(N, T, 1, 2)`` ``(row, col)`` and whether each lies inside the grid ``(N, T)``."""
+    g = grid_of(style)
+    x, y = xy[..., 0], xy[..., 1]
+    x_l, y_l = -y, x
+    if style == "stp3":
+        r, c = (x - g.bx) / g.dx, (y - g.bx) / g.dx
+    elif style == "uniad":
+        r, c = (y_l - g.bx) / g.dx, (x_l - g.bx) / g.dx
+    elif style == "vad":
+        if vad_point_probe_bug:
+            r, c = (-y_l - g.bx / 2) / g.dx, (x_l - g.bx / 2) / g.dx
+        else:
+            r, c = g.size - (y_l - g.bx) / g.dx, (x_l - g.bx) / g.dx
+    elif style == "bevplanner":
+        r, c = (y - g.bx) / g.dx, (x - g.bx) / g.dx
+    else:
+        raise ValueError(f"unknown raster style {style!r}")
+    inside = (r >= 0) & (r < g.size) & (c >= 0) & (c < g.size)
+    cells = np.stack([np.trunc(r), np.trunc(c)], -1)
+    cells = np.clip(np.nan_to_num(cells), 0, g.size - 1).astype(np.int64)
+    return cells[..., None, :], inside
+
+
+def cells_to_ego(style: str, cells: np.ndarray) -> np.ndarray:
+    """Approximate ego-frame position ``(..., 2)`` (metres) of cells ``(..., 2)`` ``(row, col)`` (within a cell)."""
+    g = grid_of(style)
+    r, c = cells[..., 0] * g.dx + g.bx, cells[..., 1] * g.dx + g.bx
+    if style == "stp3":
+        x, y = r, c
+    elif style == "uniad":
+        x, y = r, -c                        # row = y_l = x, col = x_l = -y
+    elif style == "vad":
+        x, y = (g.size - cells[..., 0]) * g.dx + g.bx, -c
+    else:
+        x, y = c, r                          # bevplanner: row = left, col = forward
+    return np.stack([x, y], -1)
+
+
+def _min4(a):
+    return np.minimum(np.minimum(a[..., 0, :], a[..., 1, :]), np.minimum(a[..., 2, :], a[..., 3, :]))
+
+
+def _max4(a):
+    return np.maximum(np.maximum(a[..., 0, :], a[..., 1, :]), np.maximum(a[..., 2, :], a[..., 3, :]))
+
+
+def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, length: float, width: float,
+                     offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """A metric centre ``(..., 2)`` and radius ``(...)`` that contain every cell of the ego footprint at ``xy``,
+    after clipping to the grid (so that clipped footprints are found where their cells are)."""
+    g = grid_of(style)
+    theta = np.zeros(xy.shape[:-1]) if heading is None else heading
+    centre = xy + offset * np.stack([np.cos(theta), np.sin(theta)], -1)
+    reach = 0.5 * np.hypot(length, width) + 2 * g.dx
+    half = g.size * g.dx / 2
+    lo = np.clip(centre - reach, -half, half)
+    hi = np.clip(centre + reach, -half, half)
+    span = hi - lo
+    return (lo + hi) / 2, 0.5 * np.hypot(span[..., 0], span[..., 1]) + g.dx
+
+
+def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, centre: np.ndarray,
+                   radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24) -> np.ndarray:
+    """Whether any cell of each query is painted by ``cv2.fillPoly`` of an active agent box of its (sample, step).
+
+    Args:
+        style: the raster style (labels are drawn with its vertex rule).
+        agent_boxes: ``(N, A, T, 5)`` boxes ``(x, y, yaw, length, width)`` in the ego frame.
+        active: ``(N, A, T)`` boxes drawn at that step.
+        centre, radius: ``(N, T, 2)`` / ``(N, T)``: a disc (metres, ego frame) containing each query's cells.
+        cells_of: ``cells_of(n_idx, t_idx, corners_only) -> (P, C, 2)`` query cells ``(row, col)`` of those
+            queries; with ``corners_only`` a subset with the same row/column extremes (for bounding boxes).
+
+    Returns:
+        ``(N, T)`` hits; queries with no agent nearby are False without their cells being computed.
+
+    Equivalent to drawing every active box of a (sample, step) into its own full grid with one
+    ``fillPoly`` call per box and reading the query cells, but only boxes near the query are drawn: a
+    conservative metric-distance test, then the exact cell bounding-box test, then the real ``fillPoly``
+    into a private tile of a shared canvas (one call draws at most one box per tile, so overlapping boxes
+    unite instead of cancelling under fillPoly's even-odd rule).
+    """
+    import cv2
+
+    from .geometry import box_corners
+
+    g = grid_of(style)
+    N, T = centre.shape[:2]
+    ax, ay = agent_boxes[..., 0], agent_boxes[..., 1]
+    reach = 0.5 * np.hypot(agent_boxes[..., 3], agent_boxes[..., 4]) + radius[:, None] + 3 * g.dx
+    dist2 = (ax - centre[:, None, :, 0]) ** 2 + (ay - centre[:, None, :, 1]) ** 2
+    hits = np.zeros((N, T), bool)
+    n_idx, a_idx, t_idx = np.nonzero(active & (dist2 < reach * reach))
+    if n_idx.size == 0:
+        return hits
+    pair_key = n_idx * T + t_idx
+    pairs, pair_of = np.unique(pair_key, return_inverse=True)
+    pn, pt = pairs // T, pairs % T
+    extremes = cells_of(pn, pt, True)                                           # (P, c, 2)
+    q_lo, q_hi = extremes.min(1), extremes.max(1)                               # (P, 2) row, col
+    boxes = agent_boxes[n_idx, a_idx, t_idx]
+    polys = label_vertices(style, box_corners(*(boxes[:, i] for i in range(5))))   # (K, 4, 2) col, row
+    p_lo, p_hi = _min4(polys)[:, ::-1], _max4(polys)[:, ::-1]                      # (K, 2) row, col
+    ql, qh = q_lo[pair_of], q_hi[pair_of]
+    keep = (p_lo[:, 0] <= qh[:, 0]) & (p_lo[:, 1] <= qh[:, 1]) & (p_hi[:, 0] >= ql[:, 0]) & (p_hi[:, 1] >= ql[:, 1])
+    if not keep.any():
+        return hits
+    pair_of, polys, p_lo, p_hi = pair_of[keep], polys[keep], p_lo[keep], p_hi[keep]
+    order = np.argsort(pair_of, kind="stable")
+    pair_of, polys, p_lo, p_hi = pair_of[order], polys[order], p_lo[order], p_hi[order]
+    first = np.searchsorted(pair_of, pair_of, side="left")
+    rank = np.arange(len(pair_of)) - first
+    lo, hi = q_lo.copy(), q_hi.copy()
+    np.minimum.at(lo, pair_of, p_lo)
+    np.maximum.at(hi, pair_of, p_hi)
+    used = np.unique(pair_of)
+    ext = hi[used] - lo[used] + 1
+    tile_h, tile_w = int(ext[:, 0].max()), int(ext[:, 1].max())
+    per_canvas = max(1, max_canvas_cells // (tile_h * tile_w))
+    slot = np.full(len(pairs), -1)
+    slot[used] = np.arange(len(used))
+    for start in range(0, len(used), per_canvas):
+        stop = min(start + per_canvas, len(used))
+        canvas = np.zeros(((stop - start) * tile_h, tile_w), np.uint8)
+        mine = (slot[pair_of] >= start) & (slot[pair_of] < stop)
+        owner = pair_of[mine]
+        row0 = (slot[owner] - start) * tile_h
+        shift = np.stack([-lo[owner, 1], -lo[owner, 0] + row0], -1)
+        moved = (polys[mine] + shift[:, None, :]).astype(np.int32)
+        ranks = rank[mine]
+        for r in range(int(ranks.max()) + 1):
+            cv2.fillPoly(canvas, list(moved[ranks == r]), 1)
+        tiles = used[start:stop]
+        q = cells_of(pn[tiles], pt[tiles], False)                               # (P', C, 2)
+        rows = q[..., 0] - lo[tiles, 0][:, None] + ((slot[tiles] - start) * tile_h)[:, None]
+        cols = q[..., 1] - lo[tiles, 1][:, None]
+        hits[pn[tiles], pt[tiles]] = canvas[rows, cols].any(-1)
+    return hits
