@@ -143,7 +143,8 @@ def cmd_synth(args) -> int:
 
     started = time.perf_counter()
     out = write_benchmark(args.out, scenes=args.scenes, seed=args.seed, fps=args.fps, image_format=args.format,
-                          width=args.width, height=args.height, video=args.video, workers=args.workers,
+                          width=args.width, height=args.height, video=args.video,
+                          workers=args.workers if args.workers else None,
                           overwrite=args.overwrite)
     from .loaders.folder import FolderLoader
 

@@ -81,9 +81,13 @@ def _write_scene(job) -> list[dict]:
 
 
 def write_benchmark(out, *, scenes: int = 64, seed: int = 0, fps: int = 2, image_format: str = "jpg",
-                    width: int = 448, height: int = 256, video: bool = False, workers: int | None = None,
+                    width: int = 448, height: int = 256, video: bool = False, workers: int = 1,
                     overwrite: bool = False) -> Path:
-    """Render ``scenes`` scenes of world ``seed`` into a folder dataset at ``out`` and return its path."""
+    """Render ``scenes`` scenes of world ``seed`` into a folder dataset at ``out`` and return its path.
+
+    ``workers > 1`` renders in a spawned process pool (the caller's main module must then be import-safe,
+    i.e. guarded by ``if __name__ == "__main__"``); ``None`` uses every core.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 

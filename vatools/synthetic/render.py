@@ -103,8 +103,13 @@ def build_ground_texture(scene: Scene, rng: np.random.Generator, margin_m: float
         kerbs.extend(pts(np.asarray(part.exterior.coords)) for part in getattr(outer, "geoms", [outer]))
     cv2.fillPoly(img, kerbs, tuple(int(c) - noise_amp for c in KERB), shift=SUBPIXEL_SHIFT)
     cv2.fillPoly(img, roads, (ASPHALT - noise_amp,) * 3, shift=SUBPIXEL_SHIFT)
-    noise = rng.integers(0, 2 * noise_amp + 1, size=(h, w), dtype=np.uint8)
+    # fine grain plus coarse stains and patches (about 1 m and 4 m): features for visual odometry
+    noise = rng.integers(0, noise_amp + 1, size=(h, w), dtype=np.uint8)
     noise = cv2.blur(noise, (3, 3))
+    for cell_m, amp in ((1.0, noise_amp // 2), (4.0, noise_amp // 2)):
+        coarse = rng.integers(0, amp + 1, size=(int(h * BEV_RES_M / cell_m) + 2, int(w * BEV_RES_M / cell_m) + 2),
+                              dtype=np.uint8)
+        noise = cv2.add(noise, cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC))
     cv2.add(img, cv2.merge([noise, noise, noise]), dst=img)
     width_px = max(1, int(round(LINE_WIDTH_M / BEV_RES_M)))
     for line in scene.lane_lines:
@@ -236,7 +241,13 @@ class FrameRenderer:
                 if box.windows and f < 4:
                     quads = _window_quads(corners[list(face)])
                     cam_q = quads @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-                    self._fill(img, cam_q, tuple(int(c * shade) for c in (45, 55, 70)))
+                    # lit and dark windows in a pattern fixed by the building's position and face
+                    lit = np.random.default_rng([int(abs(box.center[0]) * 100), int(abs(box.center[1]) * 100), f])
+                    levels = lit.integers(0, 3, len(quads))
+                    for level, base in enumerate(((40, 50, 65), (90, 110, 140), (210, 200, 150))):
+                        pick = levels == level
+                        if pick.any():
+                            self._fill(img, cam_q[pick], tuple(int(c * shade) for c in base))
 
     def _fill(self, img, polys_cam, color) -> None:
         """Fill camera-frame polygons (each ``(P, 3)``), clipped at the near plane, with one colour."""

@@ -19,7 +19,7 @@ import numpy as np
 from .road import LANE_WIDTH_M, Route, drivable_polygons, smooth_step
 
 #: Bump when the world or its renderer changes, so cached benchmarks are regenerated.
-WORLD_VERSION = 2
+WORLD_VERSION = 3
 TICK_DT_S = 0.1
 TICKS_PER_KEYFRAME = 5
 DURATION_S = 10.0

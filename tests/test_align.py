@@ -1,0 +1,160 @@
+"""Umeyama alignment: recovery of random similarities, degenerate cases, batching."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vatools.dpvo_bridge.align import AlignFlag, AlignmentError, apply, fit, rotation_angle, umeyama
+from vatools.dpvo_bridge.consistency import consistency_error
+
+
+def random_rotation(rng, d):
+    q, r = np.linalg.qr(rng.normal(size=(d, d)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] *= -1
+    return q
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([2, 3]), st.integers(3, 12))
+def test_recovers_random_similarity(seed, d, n):
+    rng = np.random.default_rng(seed)
+    src = rng.normal(size=(n, d)) * rng.uniform(0.1, 50)
+    s, R, t = rng.uniform(0.01, 100), random_rotation(rng, d), rng.normal(size=d) * 20
+    dst = s * src @ R.T + t
+    r = umeyama(src, dst)
+    assert r.flags == 0
+    assert np.isclose(r.s, s, rtol=1e-9)
+    assert np.allclose(r.R, R, atol=1e-9)
+    assert np.allclose(r.t, t, atol=1e-9 * max(1.0, np.abs(t).max(), s * np.abs(src).max()))
+    assert np.allclose(apply(src, r.s, r.R, r.t), dst, atol=1e-8 * max(1.0, np.abs(dst).max()))
+
+
+def test_se_alignment_keeps_scale_one():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(8, 3))
+    R = random_rotation(rng, 3)
+    r = umeyama(src, src @ R.T + 1.0, with_scale=False)
+    assert r.s == 1.0 and np.allclose(r.R, R)
+
+
+def test_mirrored_trajectory_keeps_its_error_under_sim2():
+    # a left turn and its mirror image (a right turn): a proper rotation cannot map one onto the other
+    k = np.linspace(0, np.pi / 2, 8)
+    left = np.stack([10 * np.sin(k), 10 * (1 - np.cos(k))], -1)
+    right = left * [1, -1]
+    r = consistency_error(right, left)
+    assert r.per_sample[0] > 1.0
+    assert np.linalg.det(fit(right, left).R) == pytest.approx(1.0)
+
+
+def test_batched_equals_loop():
+    rng = np.random.default_rng(1)
+    for d in (2, 3):
+        src = rng.normal(size=(5, 7, 9, d))
+        dst = rng.normal(size=(5, 7, 9, d))
+        w = (rng.random((5, 7, 9)) > 0.2).astype(float)
+        batched = umeyama(src, dst, weights=w)
+        for i in range(5):
+            for j in range(7):
+                one = umeyama(src[i, j], dst[i, j], weights=w[i, j])
+                assert np.isclose(batched.s[i, j], one.s) and np.allclose(batched.R[i, j], one.R)
+                assert np.allclose(batched.t[i, j], one.t)
+
+
+def test_2d_closed_form_equals_svd_recipe():
+    # the 2-D closed form and the SVD recipe (written out here) agree: tr(D S) = hypot(a, b)
+    rng = np.random.default_rng(2)
+    src, dst = rng.normal(size=(100, 8, 2)), rng.normal(size=(100, 8, 2))
+    r = umeyama(src, dst)
+    xc, yc = src - src.mean(1, keepdims=True), dst - dst.mean(1, keepdims=True)
+    U, d, Vt = np.linalg.svd(np.einsum("bti,btj->bij", yc, xc))
+    S = np.ones((100, 2))
+    S[:, 1] = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    R = np.einsum("bij,bj,bjk->bik", U, S, Vt)
+    assert np.allclose(r.R, R, atol=1e-12)
+    assert np.allclose(r.s, (d * S).sum(1) / (xc ** 2).sum((1, 2)), rtol=1e-12)
+
+
+def test_estimate_without_motion():
+    # a frozen clip: every VO point identical -> s = 0, t = mean(dst), flagged; error = spread of the reference
+    dst = np.stack([np.arange(1.0, 9.0) * 2, np.zeros(8)], -1)
+    src = np.full((8, 2), 3.0)
+    r = umeyama(src, dst)
+    assert r.s == 0.0 and np.allclose(r.t, dst.mean(0)) and r.flags == AlignFlag.ESTIMATE_DEGENERATE
+    c = consistency_error(src, dst)
+    assert np.isclose(c.per_sample[0], np.abs(dst[:, 0] - 9.0).mean())
+
+
+def test_relative_tolerance():
+    # tiny but genuine motion (VO units are arbitrary) is not degenerate; jitter at 1e-13 of the values is
+    rng = np.random.default_rng(3)
+    dst = rng.normal(size=(8, 2))
+    assert umeyama(dst * 1e-9, dst).flags == 0 and np.isclose(umeyama(dst * 1e-9, dst).s, 1e9)
+    jitter = 1e6 + rng.normal(size=(8, 2)) * 1e-8
+    assert umeyama(jitter, dst).flags & AlignFlag.ESTIMATE_DEGENERATE
+
+
+def test_reference_without_spread_is_flagged_and_excluded():
+    src = np.random.default_rng(4).normal(size=(2, 8, 2))
+    ref = np.zeros((2, 8, 2))
+    ref[1] = src[1] * 2.0
+    c = consistency_error(src, ref)
+    assert c.flags[0] & AlignFlag.REFERENCE_DEGENERATE and np.isnan(c.per_sample[0])
+    assert c.flags[1] == 0 and c.per_sample[1] < 1e-12
+    assert c.mean == pytest.approx(c.per_sample[1])
+
+
+def test_too_few_points():
+    src = np.zeros((2, 5, 2))
+    valid = np.zeros((2, 5), bool)
+    valid[0, :1] = True   # one point: Sim(2) needs two
+    valid[1, :3] = True
+    src[1, :3] = [[1, 0], [2, 0.5], [3, 0]]
+    r = fit(src, src * 2, "sim", weights=valid.astype(float))
+    assert r.flags[0] == AlignFlag.TOO_FEW_POINTS and np.isnan(r.s[0])
+    assert r.flags[1] == 0 and np.isclose(r.s[1], 2.0)
+
+
+def test_nan_names_the_batch_index_and_shape_mismatch():
+    src = np.zeros((3, 4, 6, 2))
+    src[2, 1, 3, 0] = np.nan
+    with pytest.raises(AlignmentError, match=r"batch index \(2, 1\), point 3"):
+        umeyama(src, np.ones_like(src))
+    # masked NaN is fine
+    w = np.ones((3, 4, 6))
+    w[2, 1, 3] = 0
+    umeyama(src + np.arange(6)[:, None], np.ones_like(src) + np.arange(6)[:, None] * [1, 2], weights=w)
+    with pytest.raises(ValueError, match="same shape"):
+        umeyama(np.zeros((4, 2)), np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="D = 2 or 3"):
+        umeyama(np.zeros((4, 4)), np.zeros((4, 4)))
+
+
+def test_other_alignments():
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(8, 2))
+    assert np.allclose(fit(x, x + [3, 4], "translation").t, [3, 4])
+    none = fit(x, x * 5, "none")
+    assert none.s == 1 and np.allclose(none.R, np.eye(2)) and np.allclose(none.t, 0)
+    # scale_only is clamped at 0: a reversed track cannot be flipped back
+    assert fit(x, -x, "scale_only").s == 0.0 and np.isclose(fit(x, 3 * x, "scale_only").s, 3.0)
+    # origin_sim fits rotation and scale about the origin, no translation
+    R = random_rotation(rng, 2)
+    o = fit(x, 2 * x @ R.T, "origin_sim")
+    assert np.isclose(o.s, 2) and np.allclose(o.R, R) and np.allclose(o.t, 0)
+    assert np.isclose(rotation_angle(o.R), np.arctan2(R[1, 0], R[0, 0]))
+    with pytest.raises(ValueError, match="unknown alignment"):
+        fit(x, x, "affine")
+
+
+def test_straight_line_and_reversed_track_need_the_origin_figure():
+    # Sim(2) forgives a reversed track on a straight road (a rotation by pi); the origin-anchored fit does not
+    ref = np.stack([np.arange(1.0, 9.0) * 5, np.zeros(8)], -1)
+    reversed_track = -ref
+    assert consistency_error(reversed_track, ref, "sim2").per_sample[0] < 1e-9
+    assert consistency_error(reversed_track, ref, "origin_sim").per_sample[0] < 1e-9  # rotation by pi about 0
+    # but with the heading fixed (scale only) the reversed track is caught
+    assert consistency_error(reversed_track, ref, "scale_only").per_sample[0] > 10
