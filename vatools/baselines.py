@@ -42,15 +42,20 @@ class ConstantVelocityModel:
 
 
 class GroundTruthModel:
-    """Returns each sample's GT future trajectory: scores exactly zero displacement (for pipeline tests)."""
+    """Returns each sample's GT future: the trajectory (zero displacement), and in ``video``/``joint`` mode the
+    GT future frames — which makes video-action consistency of this oracle the paper's GT-reference row."""
 
     name = "ground_truth"
-    modes = ("trajectory",)
+    modes = ("trajectory", "video", "joint")
 
     def predict(self, samples: Sequence[Sample], mode: str = "trajectory") -> list[Prediction]:
         _check_mode(self, mode)
-        return [Prediction(token=s.token, trajectory=s.trajectory, dt_s=s.trajectory_dt_s, mode=mode)
-                for s in samples]
+        out = []
+        for s in samples:
+            video = s.future_frames if mode != "trajectory" and s.future_frames else None
+            out.append(Prediction(token=s.token, trajectory=s.trajectory, dt_s=s.trajectory_dt_s, video=video,
+                                  mode=mode))
+        return out
 
 
 def _check_mode(model, mode: str) -> None:

@@ -51,6 +51,7 @@ def cmd_evaluate(args) -> int:
 
     result = evaluate(args.model, args.dataset, out=args.out, split=args.split, root=args.root, mode=args.mode,
                       batch_size=args.batch_size, planning=args.planning, checkpoint=args.checkpoint,
+                      vo_backend=args.vo_backend, consistency_max_samples=args.consistency_samples,
                       dataset_options=_dataset_options(args), overwrite=args.overwrite)
     _print_summary(result)
     return 0
@@ -134,7 +135,64 @@ def cmd_demo(args) -> int:
     print(f"open-loop planning, protocol {planning['name']!r} (L2 {planning['reported_as']['L2']}, "
           f"collision {planning['reported_as']['Col']}, {planning['num_used']} samples used); L2 in m, Col in %")
     print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows(runs), digits=2))
+    # the GT-reference row of the video-action consistency table: VO on the GT future video vs the GT trajectory
+    ref = evaluate("ground_truth", "synthetic", split="test", mode="joint", out=out / "ground_truth_video",
+                   dataset_options={"scenes": args.scenes, "seed": args.seed},
+                   consistency_max_samples=args.consistency_samples, overwrite=True)
+    sim2, origin = ref.metrics["consistency_sim2"], ref.metrics["consistency_origin"]
+    print(f"video-action consistency, GT reference (VO {sim2['backend']} on {sim2['n']} test clips): "
+          f"Sim(2) {sim2['value']:.3f} m, origin-anchored {origin['value']:.3f} m")
     print(f"run directories under {out}/ ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
+def _video_for(directory: Path, token: str):
+    """A per-token clip in ``directory``: ``<token>.mp4`` or a ``<token>/`` folder of frames."""
+    for candidate in (directory / f"{token}.mp4", directory / token):
+        if candidate.exists():
+            return str(candidate)
+    return None
+
+
+def cmd_consistency(args) -> int:
+    from dataclasses import replace
+
+    from .baselines import GroundTruthModel
+    from .dpvo_bridge.backends import get_backend
+    from .dpvo_bridge.consistency import consistency_table
+    from .io import read_predictions
+    from .runner import resolve_dataset, score_consistency
+
+    loader = resolve_dataset(args.dataset, split=args.split, root=args.root, **_dataset_options(args))
+    samples = [s for s in loader if s.trajectory_valid.all()]
+    options = {"directory": args.vo_dir} if args.backend == "files" else {}
+    backend = get_backend(args.backend, **options)
+    gt = {p.token: p for p in GroundTruthModel().predict(samples, mode="joint")}
+    if args.gt_video:
+        gt = {t: replace(p, video=_video_for(Path(args.gt_video), t)) for t, p in gt.items()}
+    rows = {}
+    metrics, _, skipped = score_consistency(samples, gt, backend=backend, max_samples=args.limit)
+    if skipped:
+        print(f"vatools consistency: GT reference skipped: {skipped['consistency']}", file=sys.stderr)
+    name = loader.name
+    rows["GT reference"] = {name: {"sim2": metrics.get("consistency_sim2", {}).get("value"),
+                                   "origin": metrics.get("consistency_origin", {}).get("value")}}
+    if args.trajectories:
+        preds = read_predictions(args.trajectories)
+        if args.pred_video:
+            preds = {t: replace(p, video=_video_for(Path(args.pred_video), t)) for t, p in preds.items()}
+        todo = [s for s in samples if s.token in preds and preds[s.token].video is not None]
+        metrics, _, skipped = score_consistency(todo, preds, backend=backend, max_samples=args.limit)
+        if skipped:
+            print(f"vatools consistency: model row skipped: {skipped['consistency']}", file=sys.stderr)
+        rows[args.label] = {name: {"sim2": metrics.get("consistency_sim2", {}).get("value"),
+                                   "origin": metrics.get("consistency_origin", {}).get("value")}}
+    table = consistency_table(rows)
+    print(table)
+    if args.out:
+        from .atomic import atomic_write
+
+        atomic_write(Path(args.out) / "consistency.md", table + "\n")
     return 0
 
 
@@ -166,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="vatools-demo", help="output directory (default ./vatools-demo)")
     p.add_argument("--scenes", type=int, default=64, help="number of synthetic scenes (default 64)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--consistency-samples", type=int, default=32,
+                   help="test clips for the consistency GT-reference row (default 32)")
     _add_planning_arg(p)
     p.set_defaults(func=cmd_demo)
 
@@ -187,11 +247,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--mode", default="trajectory", choices=("trajectory", "video", "joint"))
     p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--vo-backend", default="opencv", choices=("opencv", "dpvo"),
+                   help="visual odometry for video-action consistency (models that return video)")
+    p.add_argument("--consistency-samples", type=int, default=None,
+                   help="score consistency on an evenly spaced subset of this many samples")
     _add_planning_arg(p)
     p.add_argument("--out", default=None, help="run directory to write")
     p.add_argument("--overwrite", action="store_true", help="replace a finished run in --out")
     _add_dataset_args(p)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("consistency", help="video-action consistency table (GT reference and a model)")
+    _add_dataset_args(p)
+    p.add_argument("--trajectories", default=None, help="predictions file of the model (trajectories, videos)")
+    p.add_argument("--pred-video", default=None, help="folder of per-token model videos (<token>.mp4 or <token>/)")
+    p.add_argument("--gt-video", default=None, help="folder of per-token GT videos (default: the dataset's frames)")
+    p.add_argument("--backend", default="opencv", choices=("opencv", "dpvo", "files"))
+    p.add_argument("--vo-dir", default=None, help="files backend: folder of <token>.txt TUM trajectories")
+    p.add_argument("--limit", type=int, default=None, help="evaluate an evenly spaced subset of this many clips")
+    p.add_argument("--label", default="model")
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=cmd_consistency)
 
     p = sub.add_parser("score", help="score a predictions file (Parquet or JSON-lines)")
     p.add_argument("predictions")

@@ -9,6 +9,7 @@ token          string, unique              the sample token
 trajectory     list of [x, y, yaw] rows    ego frame of the anchor, metres / radians, k = 1..T
 dt_s           float > 0                   time between trajectory rows
 video_path     string, optional            a video file or frame folder, relative to the file
+video_frames   list of strings, optional   the video as frame files, relative to the file
 mode           string, optional            "trajectory", "video" or "joint"
 anything else  scalars, optional           kept as ``Prediction.meta``
 =============  ==========================  =====================================================
@@ -35,7 +36,7 @@ from .errors import PredictionsFileError
 from .schema import MODES, Prediction
 
 REQUIRED_COLUMNS = ("token", "trajectory", "dt_s")
-OPTIONAL_COLUMNS = ("video_path", "mode")
+OPTIONAL_COLUMNS = ("video_path", "video_frames", "mode")
 JSONL_SUFFIXES = (".jsonl", ".json", ".ndjson")
 
 
@@ -174,6 +175,9 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
         video = r.get("video_path")
         if video is not None and not isinstance(video, str):
             problems.append(Problem(f"expected a string path, got {video!r}", token=token, column="video_path"))
+        frames = r.get("video_frames")
+        if frames is not None and not (isinstance(frames, list) and all(isinstance(f, str) for f in frames)):
+            problems.append(Problem("expected a list of frame paths", token=token, column="video_frames"))
         mode = r.get("mode")
         if mode is not None and mode not in MODES:
             problems.append(Problem(f"unknown mode {mode!r}; expected one of {MODES}", token=token, column="mode"))
@@ -217,10 +221,13 @@ def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | N
     out = {}
     for r in rows:
         video = r.get("video_path")
+        video = None if video is None else str(base / video)
+        if r.get("video_frames") is not None:
+            video = tuple(str(base / f) for f in r["video_frames"])
         meta = {k: v for k, v in r.items() if k not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS and v is not None}
         out[r["token"]] = Prediction(
             token=r["token"], trajectory=np.asarray(r["trajectory"], dtype=np.float64), dt_s=float(r["dt_s"]),
-            video=None if video is None else str(base / video), mode=r.get("mode"), meta=meta)
+            video=video, mode=r.get("mode"), meta=meta)
     return out
 
 
@@ -235,8 +242,14 @@ def _rows_for(predictions, base: Path) -> list[dict]:
         if isinstance(p.video, np.ndarray):
             raise PredictionsFileError("a video array cannot go into a predictions file; save it and pass "
                                        "its path", token=p.token, column="video_path")
-        if p.video is not None:
-            row["video_path"] = os.path.relpath(os.path.abspath(p.video), os.path.abspath(base))
+        rel = lambda f: os.path.relpath(os.path.abspath(f), os.path.abspath(base))  # noqa: E731
+        if isinstance(p.video, tuple):
+            if any(isinstance(f, np.ndarray) for f in p.video):
+                raise PredictionsFileError("video frames given as arrays cannot go into a predictions file; "
+                                           "save them and pass their paths", token=p.token, column="video_frames")
+            row["video_frames"] = [rel(f) for f in p.video]
+        elif p.video is not None:
+            row["video_path"] = rel(p.video)
         if p.mode is not None:
             row["mode"] = p.mode
         for k, v in p.meta.items():

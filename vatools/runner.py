@@ -20,7 +20,7 @@ from . import registry
 from .errors import PredictionsFileError
 from .io import read_predictions, write_predictions
 from .results import (PREDICTIONS, SUMMARY, RunResult, metric_entry, new_summary, token_list_sha256, write_run)
-from .schema import Prediction, Sample
+from .schema import Prediction, Sample, load_frame
 
 log = logging.getLogger("vatools.runner")
 
@@ -189,6 +189,54 @@ def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Predictio
     return metrics, rows, protocol
 
 
+def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, backend="opencv",
+                      max_samples: int | None = None) -> tuple[dict, dict, dict]:
+    """Video-action consistency of predictions that carry a video: VO on [current frame] + predicted frames,
+    Sim(2) and origin-anchored errors against the predicted trajectory's camera track.
+
+    Returns metric records, ``{token: per-sample values}`` and ``skipped`` reasons (empty when it ran).
+    """
+    from vatools.dpvo_bridge.backends import get_backend
+    from vatools.dpvo_bridge.consistency import PROTOCOLS, ConsistencyAccumulator
+    from vatools.dpvo_bridge.ground_plane import camera_track_on_ground, reference_camera_track
+
+    from .video import load_clip
+
+    todo = [s for s in samples if predictions[s.token].video is not None]
+    if not todo:
+        return {}, {}, {"consistency": "the model returned no video (use --mode video or joint)"}
+    if max_samples is not None and len(todo) > max_samples:
+        step = len(todo) / max_samples  # an evenly spaced, deterministic subset
+        todo = [todo[int(i * step)] for i in range(max_samples)]
+    vo = get_backend(backend) if isinstance(backend, str) else backend
+    accs = {name: ConsistencyAccumulator(alignment) for name, alignment in PROTOCOLS.items()}
+    per: dict[str, dict] = {}
+    skipped_samples = 0
+    for s in _progress(todo, desc="consistency", unit="clip"):
+        p = predictions[s.token]
+        if s.camera is None or not s.history_frames or abs(s.frame_dt_s - p.dt_s) > 1e-9:
+            skipped_samples += 1
+            continue
+        frames = [load_frame(s.history_frames[-1]), *load_clip(p.video)]
+        T = min(len(frames) - 1, len(p.trajectory))
+        r = vo.estimate(frames[:T + 1], s.camera.K, clip_id=s.token)
+        vo_xy = camera_track_on_ground(r.T_wc, s.camera.cam_to_ego)[None, :T]
+        ref_xy = reference_camera_track(p.trajectory[:T], s.camera.cam_to_ego)[None]
+        row = {"vo_ok": bool(r.ok), "vo_reason": r.reason}
+        for name, acc in accs.items():
+            res = acc.update(vo_xy, ref_xy)
+            row[name] = float(res.per_sample[0])
+            if name == "consistency_sim2":
+                row["consistency_scale"] = float(res.s[0])
+        per[s.token] = row
+    metrics = {}
+    for name, acc in accs.items():
+        metrics[name] = metric_entry(acc.compute(), unit="m", higher_is_better=False, n=acc.count, protocol=name,
+                                     excluded=acc.excluded, backend=getattr(vo, "name", str(backend)),
+                                     evaluated=len(todo), skipped_samples=skipped_samples)
+    return metrics, per, {}
+
+
 def _check_out(out, overwrite: bool) -> Path | None:
     if out is None:
         return None
@@ -210,6 +258,7 @@ def _finish(summary, metrics, rows, predictions, out) -> RunResult:
 
 def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None, mode: str = "trajectory",
              batch_size: int = 64, planning: Sequence[str] | str = "vatools", checkpoint=None, tokens=None,
+             vo_backend: str = "opencv", consistency_max_samples: int | None = None,
              model_options: dict | None = None, dataset_options: dict | None = None,
              overwrite: bool = False) -> RunResult:
     """Run ``model`` (a name or an object) on ``dataset`` (a name or a loader) and score it.
@@ -234,7 +283,9 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
     summary = new_summary(model=_model_info(model, checkpoint), dataset=_dataset_info(loader, tokens),
                           protocols={"planning": protocol},
                           config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
-                                  "planning": [c.name for c in (conv, *extra)]})
+                                  "planning": [c.name for c in (conv, *extra)], "vo_backend": vo_backend,
+                                  "consistency_max_samples": consistency_max_samples})
+    _add_consistency(summary, metrics, rows, samples, predictions, vo_backend, consistency_max_samples)
     _record_failures(summary, loader)
     return _finish(summary, metrics, rows, predictions, out)
 
@@ -285,6 +336,17 @@ def _planning(planning, loader):
         names = list(PRESETS)
     convs = [planning_conventions(n, loader) for n in names]
     return convs[0], convs[1:]
+
+
+def _add_consistency(summary, metrics, rows, samples, predictions, backend, max_samples) -> None:
+    c_metrics, c_rows, skipped = score_consistency(samples, predictions, backend=backend, max_samples=max_samples)
+    metrics.update(c_metrics)
+    summary["skipped"].update(skipped)
+    if c_metrics:
+        summary["protocols"]["consistency"] = {"name": "consistency_sim2", "also": ["consistency_origin"],
+                                               "backend": backend, "ground_plane": "camera track, current frame"}
+    for row in rows:
+        row.update(c_rows.get(row["token"], {}))
 
 
 def _record_failures(summary: dict, loader) -> None:

@@ -360,7 +360,7 @@ class Prediction:
     token: str
     trajectory: np.ndarray | None
     dt_s: float = 0.5
-    video: Any = None  # uint8 (T, H, W, 3) array, or a path to a video file / frame folder
+    video: Any = None  # uint8 (T, H, W, 3) array, a sequence of frame references, or a video file / folder
     mode: str | None = None
     meta: dict = field(default_factory=dict)
 
@@ -380,9 +380,11 @@ class Prediction:
             v = self.video
             if v.dtype != np.uint8 or v.ndim != 4 or v.shape[3] != 3:
                 raise SchemaError(f"expected uint8 (T, H, W, 3), got {v.dtype} {v.shape}", token=tok, field="video")
+        elif isinstance(self.video, (list, tuple)):
+            object.__setattr__(self, "video", _frame_refs(self.video, token=tok, name="video"))
         elif self.video is not None and not isinstance(self.video, (str, os.PathLike)):
-            raise SchemaError(f"expected an array or a path, got {type(self.video).__name__}", token=tok,
-                              field="video")
+            raise SchemaError(f"expected an array, frame references or a path, got {type(self.video).__name__}",
+                              token=tok, field="video")
         if self.mode is not None and self.mode not in MODES:
             raise SchemaError(f"unknown mode {self.mode!r}; expected one of {MODES}", token=tok, field="mode")
         if not isinstance(self.meta, dict):
