@@ -22,3 +22,15 @@ def test_write_replaces(tmp_path):
     atomic_write(target, "one")
     atomic_write(target, "two")
     assert target.read_text() == "two"
+
+
+def test_written_files_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    umask = os.umask(0o022)
+    try:
+        path = atomic_write(tmp_path / "x.txt", "hi")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644

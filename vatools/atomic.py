@@ -14,12 +14,20 @@ from typing import Any, Callable, Union
 Content = Union[bytes, str, Callable[[Any], None]]
 
 
+def _default_mode() -> int:
+    """The permissions a plain ``open(path, "w")`` would give (mkstemp's own are 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def atomic_write(path: str | os.PathLike, content: Content) -> Path:
     """Write ``content`` (bytes, text, or a callable that writes into a binary file object) to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, _default_mode())
         with os.fdopen(fd, "wb") as f:
             if callable(content):
                 content(f)

@@ -196,6 +196,23 @@ def cmd_consistency(args) -> int:
     return 0
 
 
+def cmd_inspect(args) -> int:
+    from .viz3d.inspect import inspect_run, view
+
+    written = inspect_run(args.run_dir, token=args.token, out=args.out, all_collisions=args.all_collisions)
+    for path in written:
+        print(path)
+    if not written:
+        print(f"{args.run_dir}: no sample to export (no box collision fired)")
+    if args.view and written:
+        try:
+            view(written[0])
+        except RuntimeError as exc:
+            print(f"vatools inspect: {exc}", file=sys.stderr)
+            return 1
+    return 0
+
+
 def cmd_synth(args) -> int:
     from .synthetic.benchmark import write_benchmark
 
@@ -288,6 +305,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_validate)
 
+    p = sub.add_parser("inspect", help="export the 3-D scene (.glb) of a scored sample")
+    p.add_argument("run_dir")
+    p.add_argument("--token", default=None)
+    p.add_argument("--out", default=None, help="the .glb file (or a folder with --all-collisions)")
+    p.add_argument("--all-collisions", action="store_true", help="every sample whose box collision fired")
+    p.add_argument("--view", action="store_true", help="open the scene in an open3d window")
+    p.set_defaults(func=cmd_inspect)
+
     p = sub.add_parser("ls", help="list registered models, loaders and feature extractors")
     p.add_argument("kind", nargs="?", choices=("models", "loaders", "features"))
     p.set_defaults(func=cmd_ls)
@@ -303,7 +328,7 @@ def main(argv=None) -> int:
 
     try:
         return args.func(args)
-    except (VatoolsError, RegistryError, FileExistsError, FileNotFoundError) as exc:
+    except (VatoolsError, RegistryError, FileExistsError, FileNotFoundError, ValueError) as exc:
         print(f"vatools {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

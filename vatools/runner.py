@@ -223,11 +223,14 @@ def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Predi
         vo_xy = camera_track_on_ground(r.T_wc, s.camera.cam_to_ego)[None, :T]
         ref_xy = reference_camera_track(p.trajectory[:T], s.camera.cam_to_ego)[None]
         row = {"vo_ok": bool(r.ok), "vo_reason": r.reason}
+        lever = np.asarray(s.camera.cam_to_ego)[:2, 3]
         for name, acc in accs.items():
             res = acc.update(vo_xy, ref_xy)
             row[name] = float(res.per_sample[0])
             if name == "consistency_sim2":
                 row["consistency_scale"] = float(res.s[0])
+                # the aligned VO camera track in the ego frame, for plots and 3-D inspection
+                row["vo_track_sim2"] = (res.aligned[0] + lever).tolist()
         per[s.token] = row
     metrics = {}
     for name, acc in accs.items():
@@ -284,6 +287,7 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
                           protocols={"planning": protocol},
                           config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
                                   "planning": [c.name for c in (conv, *extra)], "vo_backend": vo_backend,
+                                  "dataset_options": dataset_options,
                                   "consistency_max_samples": consistency_max_samples})
     _add_consistency(summary, metrics, rows, samples, predictions, vo_backend, consistency_max_samples)
     _record_failures(summary, loader)
@@ -320,6 +324,7 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
                           dataset=_dataset_info(loader, [s.token for s in samples]),
                           protocols={"planning": protocol},
                           config={"command": "score", "predictions": source, "allow_missing": allow_missing,
+                                  "dataset_options": dataset_options,
                                   "planning": [c.name for c in (conv, *extra)]})
     if missing:
         summary["missing_predictions"] = {"count": len(missing), "tokens": missing}
