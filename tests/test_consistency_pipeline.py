@@ -23,10 +23,12 @@ class ShuffledVideo:
 
 def test_consistency_moves_the_right_way(tmp_path):
     gt = evaluate("ground_truth", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=10,
+                  video_quality=False,
                   out=tmp_path / "gt")
     registry.models.register("shuffled_video", ShuffledVideo)
     try:
-        bad = evaluate("shuffled_video", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=10)
+        bad = evaluate("shuffled_video", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=10,
+                       video_quality=False)
     finally:
         registry.models.unregister("shuffled_video")
     g, b = gt.value("consistency_sim2"), bad.value("consistency_sim2")

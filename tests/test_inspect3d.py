@@ -68,7 +68,8 @@ def test_export_reload_and_check_boxes(cv_run, tmp_path):
 
 def test_all_collisions_and_vo_tracks(tmp_path):
     run_dir = tmp_path / "gt"
-    evaluate("ground_truth", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=4, out=run_dir)
+    evaluate("ground_truth", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=4, out=run_dir,
+             video_quality=False)
     from vatools.results import read_run
 
     rec = next(r for r in read_run(run_dir).per_sample if r.get("vo_track_sim2"))

@@ -240,6 +240,50 @@ def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Predi
     return metrics, per, {}
 
 
+def score_video_quality(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, device="auto",
+                        max_samples: int | None = None, fid_protocol="fid_tf1_bilinear",
+                        fvd_protocol="fvd_tfhub_8f") -> tuple[dict, dict, dict]:
+    """FID (frames) and FVD (clips) of the predicted future videos against the GT future frames."""
+    from vatools.metrics.frechet import GaussianStats, frechet_distance
+
+    from . import registry
+    from .video import load_clip
+    from .weights import WeightsError
+
+    todo = [s for s in samples if predictions[s.token].video is not None and len(s.future_frames) >= 8]
+    if not todo:
+        return {}, {}, {"fid": "no video predictions with 8 GT future frames", "fvd": "no video predictions"}
+    if max_samples is not None and len(todo) > max_samples:
+        step = len(todo) / max_samples
+        todo = [todo[int(i * step)] for i in range(max_samples)]
+    metrics, skipped = {}, {}
+    for name, factory, protocol in (("fid", "fid_inception", fid_protocol), ("fvd", "i3d_tfhub", fvd_protocol)):
+        try:
+            extractor = registry.features.get(factory)(protocol=protocol, device=device)
+        except (WeightsError, ImportError) as exc:
+            log.warning("%s skipped: %s", name, exc)
+            skipped[name] = str(exc)
+            continue
+        real, fake = GaussianStats(protocol={"name": protocol}), GaussianStats(protocol={"name": protocol})
+        for s in _progress(todo, desc=name, unit="clip"):
+            gt = np.stack([load_frame(f) for f in s.future_frames[:8]])
+            pred = np.stack(load_clip(predictions[s.token].video)[:8])
+            if name == "fid":
+                real.update(extractor(gt))
+                fake.update(extractor(pred))
+            else:
+                real.update(extractor(gt[None]))
+                fake.update(extractor(pred[None]))
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # n <= d is reported in the record instead
+            value = frechet_distance(real, fake) if real.n >= 2 else None
+        metrics[name] = metric_entry(value, unit=None, higher_is_better=False, n=real.n, protocol=protocol,
+                                     weights_sha256=extractor.weights_sha256, rank_deficient=real.n <= real.dim)
+    return metrics, {}, skipped
+
+
 def _check_out(out, overwrite: bool) -> Path | None:
     if out is None:
         return None
@@ -261,7 +305,8 @@ def _finish(summary, metrics, rows, predictions, out) -> RunResult:
 
 def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None, mode: str = "trajectory",
              batch_size: int = 64, planning: Sequence[str] | str = "vatools", checkpoint=None, tokens=None,
-             vo_backend: str = "opencv", consistency_max_samples: int | None = None,
+             vo_backend: str = "opencv", consistency_max_samples: int | None = None, device: str = "auto",
+             video_quality: bool = True, video_max_samples: int | None = None,
              model_options: dict | None = None, dataset_options: dict | None = None,
              overwrite: bool = False) -> RunResult:
     """Run ``model`` (a name or an object) on ``dataset`` (a name or a loader) and score it.
@@ -290,6 +335,13 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
                                   "dataset_options": dataset_options,
                                   "consistency_max_samples": consistency_max_samples})
     _add_consistency(summary, metrics, rows, samples, predictions, vo_backend, consistency_max_samples)
+    if not video_quality:
+        summary["skipped"].update({"fid": "video quality not requested", "fvd": "video quality not requested"})
+    elif any(p.video is not None for p in predictions.values()):
+        v_metrics, _, v_skipped = score_video_quality(samples, predictions, device=device,
+                                                      max_samples=video_max_samples)
+        metrics.update(v_metrics)
+        summary["skipped"].update(v_skipped)
     _record_failures(summary, loader)
     return _finish(summary, metrics, rows, predictions, out)
 

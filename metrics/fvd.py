@@ -1,0 +1,72 @@
+"""FVD features: clip protocols and the I3D feature extractor.
+
+Input contract: ``uint8`` RGB clips ``(B, T, H, W, 3)``. Protocols (``protocols/fvd_*.json``):
+
+- ``fvd_tfhub`` (default): the first 16 frames of each clip, each resized (squash, TF1 bilinear) to
+  224², scaled to [-1, 1] by ``2x/255 - 1``; features = the 400 Kinetics logits (google-research FVD).
+- ``fvd_tfhub_pool1024``: the same clips, 1024-d pooled features instead of logits.
+- ``fvd_tfhub_8f``: for 8-frame futures (2 Hz): each of the 8 frames is shown twice (16 network frames),
+  since I3D needs at least 9 input frames; not comparable with 16-frame numbers.
+
+Clips shorter than the protocol's length are an error, never padded silently.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import numpy as np
+import torch
+
+from .i3d import load_i3d
+from .resize import resize_bilinear_tf1
+
+PROTOCOLS = ("fvd_tfhub", "fvd_tfhub_pool1024", "fvd_tfhub_8f")
+SIZE = (224, 224)
+
+
+def protocol(name: str) -> dict:
+    if name not in PROTOCOLS:
+        raise ValueError(f"unknown FVD protocol {name!r}; expected one of {PROTOCOLS}")
+    return json.loads(resources.files("vatools.metrics").joinpath("protocols", f"{name}.json").read_text())
+
+
+def preprocess(clips, protocol_name: str = "fvd_tfhub") -> torch.Tensor:
+    """``uint8 (B, T, H, W, 3)`` -> float ``(B, 3, 16, 224, 224)`` network input under ``protocol_name``."""
+    p = protocol(protocol_name)
+    x = clips if isinstance(clips, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(clips))
+    if x.dtype != torch.uint8 or x.ndim != 5 or x.shape[-1] != 3:
+        raise ValueError(f"clips must be uint8 (B, T, H, W, 3) RGB, got {x.dtype} {tuple(x.shape)}")
+    frames = p["frames"]
+    if x.shape[1] < frames:
+        raise ValueError(f"protocol {protocol_name!r} needs clips of at least {frames} frames, got {x.shape[1]}")
+    x = x[:, :frames]
+    if p.get("repeat", 1) > 1:
+        x = x.repeat_interleave(p["repeat"], dim=1)
+    B, T = x.shape[:2]
+    flat = x.reshape(B * T, *x.shape[2:]).permute(0, 3, 1, 2).float()
+    flat = resize_bilinear_tf1(flat, SIZE) * (2.0 / 255.0) - 1.0
+    return flat.reshape(B, T, 3, *SIZE).permute(0, 2, 1, 3, 4)
+
+
+class I3DFeatures:
+    """FVD features (400 logits or 1024 pool) of uint8 clips, in batches, on ``device``."""
+
+    def __init__(self, state_dict: dict, *, protocol_name: str = "fvd_tfhub", device: str = "cpu",
+                 batch_size: int = 4, weights_sha256: str | None = None):
+        self.protocol = protocol_name
+        self.pool = protocol(protocol_name)["features"] == "pool1024"
+        self.device = device
+        self.batch_size = batch_size
+        self.weights_sha256 = weights_sha256
+        self.net = load_i3d(state_dict).to(device)
+
+    @torch.no_grad()
+    def __call__(self, clips) -> np.ndarray:
+        out = []
+        for i in range(0, len(clips), self.batch_size):
+            x = preprocess(clips[i:i + self.batch_size], self.protocol).to(self.device)
+            logits, pooled = self.net(x, features=True)
+            out.append((pooled if self.pool else logits).double().cpu().numpy())
+        return np.concatenate(out) if out else np.zeros((0, 1024 if self.pool else 400))

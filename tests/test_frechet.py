@@ -1,0 +1,96 @@
+"""Fréchet distance, mergeable statistics and KID against closed forms and the pytorch-fid formula."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from vatools.metrics.frechet import GaussianStats, frechet_distance, frechet_distance_from_moments, kid
+
+
+def pytorch_fid_formula(mu1, s1, mu2, s2, eps=1e-6):
+    """pytorch-fid's calculate_frechet_distance, written out: scipy sqrtm of the product, eps retry, real part."""
+    diff = mu1 - mu2
+    covmean = scipy.linalg.sqrtm(s1.dot(s2))
+    if not np.isfinite(covmean).all():
+        offset = np.eye(s1.shape[0]) * eps
+        covmean = scipy.linalg.sqrtm((s1 + offset).dot(s2 + offset))
+    covmean = covmean.real
+    return diff.dot(diff) + np.trace(s1) + np.trace(s2) - 2 * np.trace(covmean)
+
+
+def test_diagonal_closed_form():
+    # diagonal covariances commute: d = |mu1 - mu2|^2 + sum_i (sqrt(a_i) - sqrt(b_i))^2
+    a, b = np.array([1.0, 4.0, 9.0]), np.array([4.0, 1.0, 16.0])
+    mu1, mu2 = np.array([0.0, 1.0, 2.0]), np.array([1.0, 1.0, 0.0])
+    expected = 1 + 0 + 4 + (1 - 2) ** 2 + (2 - 1) ** 2 + (3 - 4) ** 2
+    assert frechet_distance_from_moments(mu1, np.diag(a), mu2, np.diag(b)) == pytest.approx(expected, rel=1e-12)
+
+
+def test_commuting_covariances():
+    # same eigenvectors, eigenvalues l1, l2: the trace term is sum sqrt(l1 l2)
+    q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(5, 5)))
+    l1, l2 = np.array([1, 2, 3, 4, 5.0]), np.array([5, 1, 0.5, 2, 3.0])
+    s1, s2 = q @ np.diag(l1) @ q.T, q @ np.diag(l2) @ q.T
+    expected = l1.sum() + l2.sum() - 2 * np.sqrt(l1 * l2).sum()
+    assert frechet_distance_from_moments(np.zeros(5), s1, np.zeros(5), s2) == pytest.approx(expected, rel=1e-10)
+
+
+def test_identical_and_symmetric():
+    x = np.random.default_rng(1).normal(size=(300, 16))
+    a = GaussianStats().update(x)
+    assert abs(frechet_distance(a, a)) < 1e-9
+    b = GaussianStats().update(x * 1.3 + 0.2)
+    assert frechet_distance(a, b) == pytest.approx(frechet_distance(b, a), rel=1e-10)
+
+
+@pytest.mark.parametrize("n, d", [(50, 8), (200, 64), (40, 64)])  # the last has n < d
+def test_matches_the_pytorch_fid_formula(n, d):
+    rng = np.random.default_rng(n + d)
+    x, y = rng.normal(size=(n, d)), rng.normal(size=(n, d)) * 1.2 + 0.3
+    mu1, s1, mu2, s2 = x.mean(0), np.cov(x, rowvar=False), y.mean(0), np.cov(y, rowvar=False)
+    ours = frechet_distance_from_moments(mu1, s1, mu2, s2)
+    assert ours == pytest.approx(pytorch_fid_formula(mu1, s1, mu2, s2), rel=1e-6)
+
+
+def test_streaming_and_merging_equal_one_shot():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(1000, 32)) * 50 + 1e4  # a large offset: naive sums of squares would lose digits
+    one = GaussianStats().update(x)
+    shards = [GaussianStats().update(x[i:i + 137]) for i in range(0, 1000, 137)]
+    merged = shards[0]
+    for s in shards[1:]:
+        assert merged.merge(s) is merged
+    assert merged.n == 1000
+    assert np.allclose(merged.mean, one.mean, rtol=1e-12)
+    assert np.allclose(merged.cov, np.cov(x, rowvar=False), rtol=1e-10)
+    assert np.allclose(merged.cov, one.cov, rtol=1e-10)
+
+
+def test_save_load_round_trip(tmp_path):
+    s = GaussianStats(protocol={"name": "fid_tf1_bilinear", "weights_sha256": "abc"})
+    s.update(np.random.default_rng(3).normal(size=(20, 4)))
+    s.save(tmp_path / "ref.npz")
+    back = GaussianStats.load(tmp_path / "ref.npz")
+    assert back.n == 20 and np.array_equal(back.mean, s.mean) and np.array_equal(back.m2, s.m2)
+    assert back.protocol == s.protocol
+
+
+def test_warns_when_n_not_above_d():
+    a = GaussianStats().update(np.random.default_rng(4).normal(size=(10, 16)))
+    with pytest.warns(RuntimeWarning, match="n = 10 <= d = 16"):
+        frechet_distance(a, a)
+
+
+def test_kid():
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=(400, 16)), rng.normal(size=(400, 16))
+    same, _ = kid(x, y, subsets=20, subset_size=200)
+    shifted, _ = kid(x, y + 1.0, subsets=20, subset_size=200)
+    assert abs(same) < 0.02 and shifted > 10 * max(abs(same), 1e-3)
+    # one subset equal to the whole set reproduces the unbiased MMD^2 written out
+    k = lambda a, b: (a @ b.T / 16 + 1) ** 3  # noqa: E731
+    m = 50
+    xs, ys = x[:m], y[:m]
+    kxx, kyy, kxy = k(xs, xs), k(ys, ys), k(xs, ys)
+    expect = (kxx.sum() - np.trace(kxx) + kyy.sum() - np.trace(kyy)) / (m * (m - 1)) - 2 * kxy.mean()
+    assert kid(xs, ys, subsets=1, subset_size=m)[0] == pytest.approx(expect, rel=1e-12)
