@@ -12,13 +12,11 @@ Features are the 2048-d pool outputs, returned as float64 numpy arrays for :clas
 
 from __future__ import annotations
 
-import json
-from importlib import resources
-
 import numpy as np
 import torch
 
 from .inception import load_fid_inception
+from .protocol_files import load_protocol
 from .resize import resize_bicubic_pil, resize_bilinear_tf1, resize_bilinear_torch
 
 PROTOCOLS = ("fid_tf1_bilinear", "fid_pytorch", "fid_clean")
@@ -26,9 +24,7 @@ SIZE = (299, 299)
 
 
 def protocol(name: str) -> dict:
-    if name not in PROTOCOLS:
-        raise ValueError(f"unknown FID protocol {name!r}; expected one of {PROTOCOLS}")
-    return json.loads(resources.files("vatools.metrics").joinpath("protocols", f"{name}.json").read_text())
+    return load_protocol(name, PROTOCOLS, "FID")
 
 
 def check_uint8_images(images) -> torch.Tensor:

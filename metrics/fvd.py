@@ -13,13 +13,11 @@ Clips shorter than the protocol's length are an error, never padded silently.
 
 from __future__ import annotations
 
-import json
-from importlib import resources
-
 import numpy as np
 import torch
 
 from .i3d import load_i3d
+from .protocol_files import load_protocol
 from .resize import resize_bilinear_tf1
 
 PROTOCOLS = ("fvd_tfhub", "fvd_tfhub_pool1024", "fvd_tfhub_8f")
@@ -27,9 +25,7 @@ SIZE = (224, 224)
 
 
 def protocol(name: str) -> dict:
-    if name not in PROTOCOLS:
-        raise ValueError(f"unknown FVD protocol {name!r}; expected one of {PROTOCOLS}")
-    return json.loads(resources.files("vatools.metrics").joinpath("protocols", f"{name}.json").read_text())
+    return load_protocol(name, PROTOCOLS, "FVD")
 
 
 def preprocess(clips, protocol_name: str = "fvd_tfhub") -> torch.Tensor:

@@ -28,15 +28,14 @@ the 1/2/3 s values. Collision values are fractions (tables multiply by 100).
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
-from importlib import resources
 from typing import Mapping
 
 import numpy as np
 
 from . import bev_raster
 from .geometry import box_corners, boxes_overlap, headings_from_waypoints, point_in_box
+from .protocol_files import load_protocol
 
 #: nuScenes category names (v1.0); anything else is an error.
 NUSCENES_CATEGORIES = (
@@ -146,10 +145,11 @@ class PlanningConventions:
     @classmethod
     def preset(cls, name: str, **overrides) -> "PlanningConventions":
         """A named preset (``protocols/planning/<name>.json``), optionally with fields overridden."""
-        if name not in PRESETS:
-            raise ValueError(f"unknown planning preset {name!r}; expected one of {PRESETS}")
-        text = resources.files("vatools.metrics").joinpath("protocols", "planning", f"{name}.json").read_text()
-        return dataclasses.replace(cls.from_dict(json.loads(text)), **overrides)
+        try:
+            record = load_protocol(name, PRESETS, "planning", subdir="planning")
+        except ValueError:
+            raise ValueError(f"unknown planning preset {name!r}; expected one of {PRESETS}") from None
+        return dataclasses.replace(cls.from_dict(record), **overrides)
 
     def counts_as_obstacle(self, category: str) -> bool:
         return any(category.startswith(c) if c.endswith(".") else category == c for c in self.occupancy_classes)

@@ -107,7 +107,8 @@ def test_metrics_and_evaluate_do_not_import_trimesh_or_open3d():
 
 
 def test_open3d_registration_cross_checks_sim3_umeyama():
-    o3d = pytest.importorskip("open3d", reason="open3d (optional viz3d extra) is not installed")
+    o3d = pytest.importorskip("open3d", reason="open3d (optional viz3d extra) is not installed or does not load",
+                              exc_type=ImportError)
     from vatools.dpvo_bridge.align import umeyama
 
     rng = np.random.default_rng(0)
