@@ -8,6 +8,7 @@ file and reason), so nothing is dropped silently.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -25,18 +26,20 @@ class LoadFailure:
     reason: str
 
 
-class SampleIndex:
+class SampleIndex(ABC):
     """Base class of loaders: ``tokens()``, ``get(token)``, ``len()``, iteration, ``failures``."""
 
     name = "dataset"
     splits: tuple[str, ...] = ()
     on_error = "raise"
 
+    @abstractmethod
     def _all_tokens(self) -> list[str]:
-        raise NotImplementedError  # abstract: subclasses list their tokens
+        """Every token of the dataset (split), in order."""
 
+    @abstractmethod
     def _load(self, token: str):
-        raise NotImplementedError  # abstract: subclasses build one sample
+        """The :class:`~vatools.schema.Sample` of a known token (raises DatasetError for bad files)."""
 
     @property
     def failures(self) -> list[LoadFailure]:

@@ -181,8 +181,16 @@ def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, len
     return (lo + hi) / 2, 0.5 * np.hypot(span[..., 0], span[..., 1]) + g.dx
 
 
+def agent_discs(agent_boxes: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Indices ``(n, a, t)`` of the active boxes with their centres ``(K, 2)`` and radii ``(K,)`` (float32),
+    computed once and shared by the queries of one conventions object."""
+    n, a, t = np.nonzero(active)
+    boxes = agent_boxes[n, a, t]
+    return n, a, t, boxes[:, :2].astype(np.float32), (0.5 * np.hypot(boxes[:, 3], boxes[:, 4])).astype(np.float32)
+
+
 def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, centre: np.ndarray,
-                   radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24) -> np.ndarray:
+                   radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24, discs=None) -> np.ndarray:
     """Whether any cell of each query is painted by ``cv2.fillPoly`` of an active agent box of its (sample, step).
 
     Args:
@@ -208,11 +216,13 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
 
     g = grid_of(style)
     N, T = centre.shape[:2]
-    ax, ay = agent_boxes[..., 0], agent_boxes[..., 1]
-    reach = 0.5 * np.hypot(agent_boxes[..., 3], agent_boxes[..., 4]) + radius[:, None] + 3 * g.dx
-    dist2 = (ax - centre[:, None, :, 0]) ** 2 + (ay - centre[:, None, :, 1]) ** 2
     hits = np.zeros((N, T), bool)
-    n_idx, a_idx, t_idx = np.nonzero(active & (dist2 < reach * reach))
+    n_all, a_all, t_all, xy, r = agent_discs(agent_boxes, active) if discs is None else discs
+    q = centre[n_all, t_all].astype(np.float32)
+    reach = r + radius[n_all, t_all].astype(np.float32) + np.float32(3 * g.dx)
+    d = xy - q
+    near = (d * d).sum(1) < reach * reach
+    n_idx, a_idx, t_idx = n_all[near], a_all[near], t_all[near]
     if n_idx.size == 0:
         return hits
     pair_key = n_idx * T + t_idx

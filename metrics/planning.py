@@ -322,13 +322,15 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bo
         return bev_raster.ego_cells(style, xy[n, t], None if heading is None else heading[n, t],
                                     corners if corners_only else rc)
 
-    box = bev_raster.occupancy_hits(style, steps, act, centre, radius, ego_cells)
+    discs = bev_raster.agent_discs(steps, act)
+    box = bev_raster.occupancy_hits(style, steps, act, centre, radius, ego_cells, discs=discs)
     if not with_point:
         return box, None
     probe, inside = bev_raster.probe_cells(style, xy, vad_point_probe_bug=conv.vad_point_probe_bug)
     p_centre = bev_raster.cells_to_ego(style, probe[:, :, 0].astype(np.float64))
     p_radius = np.full(xy.shape[:2], bev_raster.grid_of(style).dx)
-    point = bev_raster.occupancy_hits(style, steps, act, p_centre, p_radius, lambda n, t, _: probe[n, t]) & inside
+    point = bev_raster.occupancy_hits(style, steps, act, p_centre, p_radius, lambda n, t, _: probe[n, t],
+                                      discs=discs) & inside
     return box, point
 
 
@@ -491,13 +493,3 @@ def open_loop_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools"
     acc = OpenLoopAccumulator(conventions)
     per = acc.update(pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)
     return OpenLoopResult(per, acc.compute(), acc.conventions)
-
-
-def l2_per_step(pred_xy, gt_xy, gt_valid=None) -> np.ndarray:
-    """Euclidean distance ``(N, T)`` between predicted and GT positions; NaN where ``gt_valid`` is False."""
-    pred = np.asarray(pred_xy, np.float64)
-    gt = np.asarray(gt_xy, np.float64)
-    if pred.shape != gt.shape or gt.ndim != 3 or gt.shape[-1] != 2:
-        raise ValueError(f"pred_xy {pred.shape} and gt_xy {gt.shape} must both be (N, T, 2)")
-    valid = np.ones(gt.shape[:2], bool) if gt_valid is None else np.asarray(gt_valid, bool)
-    return np.where(valid, np.sqrt(((pred - gt) ** 2).sum(-1)), np.nan)
