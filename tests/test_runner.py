@@ -26,6 +26,8 @@ def test_ground_truth_scores_zero(tmp_path):
     assert [p["name"] for p in summary["protocols"]["planning"]["also"]] == ["stp3_legacy", "uniad_legacy",
                                                                             "vad_legacy", "bevplanner_legacy"]
     assert summary["dataset"]["num_samples"] == len(r.per_sample)
+    assert summary["metrics"]["l2_avg_to_avg"]["n"] == summary["metrics"]["l2_avg_to_3s"]["n"] > 0
+    assert summary["metrics"]["collision_any_to_avg"]["n"] == summary["metrics"]["collision_any_to_3s"]["n"]
     assert (tmp_path / "gt" / "config.json").exists()
 
 

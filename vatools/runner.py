@@ -154,7 +154,9 @@ def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Predictio
         if not isinstance(value, float):
             continue
         is_l2 = key.startswith("l2")
-        n = summary["n"].get(key, summary["n"].get(key.replace("_avg", "_" + f"{max(conv.horizons_s):g}s"), 0))
+        # a mean over the horizons counts the samples of its longest horizon
+        count_key = f"{key[:-len('_avg')]}_{max(conv.horizons_s):g}s" if key.endswith("_avg") else key
+        n = summary["n"][count_key]
         metrics[key] = metric_entry(value, unit="m" if is_l2 else "fraction", higher_is_better=False, n=n,
                                     protocol=conv.name)
     for name, value in summary["reported"].items():
