@@ -34,7 +34,7 @@ from typing import Mapping
 import numpy as np
 
 from . import bev_raster
-from .geometry import box_corners, boxes_overlap, headings_from_waypoints, point_in_box
+from .geometry import boxes_overlap, headings_from_waypoints, point_in_box
 from .protocol_files import load_protocol
 
 #: nuScenes category names (v1.0); anything else is an error.

@@ -1,7 +1,7 @@
 """Run a model on a dataset and score it (``evaluate``), or score a predictions file (``score``).
 
-The runner is the only place that adapts :class:`~vatools.schema.Sample` objects to the metrics' array
-inputs. Both entry points return a :class:`~vatools.results.RunResult` and, with ``out``, write the run
+The adapters from samples to the metrics' array inputs live in :mod:`vatools.scoring`. Both entry points
+return a :class:`~vatools.results.RunResult` and, with ``out``, write the run
 directory described in :mod:`vatools.results`.
 """
 
@@ -9,24 +9,17 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
 from pathlib import Path
-from typing import Any, Mapping, Sequence
-
-import numpy as np
-from tqdm import tqdm
+from typing import Any, Sequence
 
 from . import registry
 from .errors import PredictionsFileError
 from .io import read_predictions, write_predictions
-from .results import (PREDICTIONS, SUMMARY, RunResult, metric_entry, new_summary, token_list_sha256, write_run)
-from .schema import Prediction, Sample, load_frame
+from .results import PREDICTIONS, SUMMARY, RunResult, new_summary, token_list_sha256, write_run
+from .schema import Prediction, Sample
+from .scoring import _progress, planning_conventions, score_consistency, score_samples, score_video_quality
 
 log = logging.getLogger("vatools.runner")
-
-
-def _progress(iterable, **kw):
-    return tqdm(iterable, disable=not sys.stderr.isatty(), file=sys.stderr, **kw)
 
 
 def resolve_dataset(dataset, *, split=None, root=None, **options):
@@ -80,210 +73,6 @@ def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", b
                 raise ValueError(f"model {model.name!r} returned token {p.token!r} for sample {s.token!r}")
             out[p.token] = p
     return out
-
-
-def _stack(samples: Sequence[Sample], predictions: Mapping[str, Prediction], horizon: int):
-    """Ego-frame arrays for the metrics: pred/gt ``(N, T, 3)`` and validity ``(N, T)``."""
-    pred = np.zeros((len(samples), horizon, 3))
-    gt = np.zeros((len(samples), horizon, 3))
-    valid = np.zeros((len(samples), horizon), bool)
-    for i, s in enumerate(samples):
-        p = predictions[s.token]
-        if p.trajectory is None:
-            raise PredictionsFileError("no trajectory", token=s.token, column="trajectory")
-        if abs(p.dt_s - s.trajectory_dt_s) > 1e-9:
-            raise PredictionsFileError(f"dt_s {p.dt_s} differs from the dataset's {s.trajectory_dt_s}",
-                                       token=s.token, column="dt_s")
-        if len(p.trajectory) < horizon or s.horizon < horizon:
-            raise PredictionsFileError(f"{min(len(p.trajectory), s.horizon)} steps, the protocol scores {horizon}",
-                                       token=s.token, column="trajectory")
-        pred[i] = p.trajectory[:horizon]
-        gt[i] = s.trajectory[:horizon]
-        valid[i] = s.trajectory_valid[:horizon]
-    return pred, gt, valid
-
-
-def agents_arrays(samples: Sequence[Sample], horizon: int) -> dict:
-    """The planning metrics' agent arrays for ``samples``, padded to the largest agent count."""
-    A = max((len(s.agents) for s in samples if s.agents is not None), default=0)
-    N, S = len(samples), horizon + 1
-    out = {"xy": np.zeros((N, A, S, 2)), "yaw": np.zeros((N, A, S)), "size": np.ones((N, A, 2)),
-           "category": np.full((N, A), "", dtype=object), "valid": np.zeros((N, A, S), bool)}
-    for i, s in enumerate(samples):
-        a = s.agents
-        if a is None or len(a) == 0:
-            continue
-        m = len(a)
-        out["xy"][i, :m] = np.nan_to_num(a.centers[:S].transpose(1, 0, 2))
-        out["yaw"][i, :m] = np.nan_to_num(a.yaw[:S].T)
-        out["valid"][i, :m] = a.valid[:S].T
-        first = np.argmax(a.valid, axis=0)  # the size at each track's first valid step
-        out["size"][i, :m] = a.size[first, np.arange(m)]
-        out["category"][i, :m] = a.category
-    return out
-
-
-def planning_conventions(preset: str, loader=None):
-    """The named planning preset; the ``vatools`` preset takes the dataset's own ego box when it declares one."""
-    import dataclasses
-
-    from vatools.metrics.planning import PlanningConventions
-
-    conv = PlanningConventions.preset(preset)
-    ego = getattr(loader, "ego_box", None)
-    if preset == "vatools" and ego:
-        conv = dataclasses.replace(conv, ego_length_m=ego["length_m"], ego_width_m=ego["width_m"],
-                                   ego_offset_m=ego["offset_m"])
-    return conv
-
-
-def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
-                  conventions=None, extra_conventions=()) -> tuple[dict, list[dict], dict]:
-    """Metric records, per-sample rows and the protocol record of the open-loop planning metrics."""
-    from vatools.metrics.planning import PlanningConventions, open_loop_metrics
-
-    conv = conventions if conventions is not None else PlanningConventions.preset("vatools")
-    T = conv.num_steps
-    pred, gt, valid = _stack(samples, predictions, T)
-    agents = agents_arrays(samples, T)
-    result = open_loop_metrics(pred[..., :2], gt[..., :2], valid, agents, conventions=conv,
-                               pred_yaw=pred[..., 2], gt_yaw=gt[..., 2])
-    summary, per = result.summary, result.per_sample
-    metrics = {}
-    for key, value in summary.items():
-        if not isinstance(value, float):
-            continue
-        is_l2 = key.startswith("l2")
-        # a mean over the horizons counts the samples of its longest horizon
-        count_key = f"{key[:-len('_avg')]}_{max(conv.horizons_s):g}s" if key.endswith("_avg") else key
-        n = summary["n"][count_key]
-        metrics[key] = metric_entry(value, unit="m" if is_l2 else "fraction", higher_is_better=False, n=n,
-                                    protocol=conv.name)
-    for name, value in summary["reported"].items():
-        metrics[name] = metric_entry(value, unit="m" if name.startswith("L2") else "fraction",
-                                     higher_is_better=False, n=summary["num_used"], protocol=conv.name)
-    protocol = {"name": conv.name, "version": conv.version, "conventions": conv.to_dict(),
-                "num_samples": summary["num_samples"], "num_used": summary["num_used"],
-                "num_gt_collisions": summary["num_gt_collisions"], "yaw_source": per["yaw_source"],
-                "reported_as": summary["reported_as"]}
-    extra = []
-    for other in extra_conventions:
-        r = open_loop_metrics(pred[..., :2], gt[..., :2], valid, agents, conventions=other,
-                              pred_yaw=pred[..., 2], gt_yaw=gt[..., 2]).summary
-        for name, value in r["reported"].items():
-            metrics[f"{other.name}/{name}"] = metric_entry(value, unit="m" if name.startswith("L2") else "fraction",
-                                                           higher_is_better=False, n=r["num_used"], protocol=other.name)
-        extra.append({"name": other.name, "version": other.version, "conventions": other.to_dict()})
-    if extra:
-        protocol["also"] = extra
-    dt = conv.dt_s
-    rows = []
-    for i, s in enumerate(samples):
-        row = {"token": s.token, "scene": s.scene, "command": s.command,
-               "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i].sum()), "used": bool(per["used"][i])}
-        for k in range(T):
-            t = f"{(k + 1) * dt:g}s"
-            row[f"l2_{t}"] = float(per["l2"][i, k])
-            row[f"collision_{t}"] = bool(per["box_collision"][i, k])
-            row[f"gt_collision_{t}"] = bool(per["gt_box_collision"][i, k])
-        row["collision_any"] = bool(per["box_collision"][i].any())
-        rows.append(row)
-    return metrics, rows, protocol
-
-
-def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, backend="opencv",
-                      max_samples: int | None = None) -> tuple[dict, dict, dict]:
-    """Video-action consistency of predictions that carry a video: VO on [current frame] + predicted frames,
-    Sim(2) and origin-anchored errors against the predicted trajectory's camera track.
-
-    Returns metric records, ``{token: per-sample values}`` and ``skipped`` reasons (empty when it ran).
-    """
-    from vatools.dpvo_bridge.backends import get_backend
-    from vatools.dpvo_bridge.consistency import PROTOCOLS, ConsistencyAccumulator
-    from vatools.dpvo_bridge.ground_plane import camera_track_on_ground, reference_camera_track
-
-    from .video import load_clip
-
-    todo = [s for s in samples if predictions[s.token].video is not None]
-    if not todo:
-        return {}, {}, {"consistency": "the model returned no video (use --mode video or joint)"}
-    if max_samples is not None and len(todo) > max_samples:
-        step = len(todo) / max_samples  # an evenly spaced, deterministic subset
-        todo = [todo[int(i * step)] for i in range(max_samples)]
-    vo = get_backend(backend) if isinstance(backend, str) else backend
-    accs = {name: ConsistencyAccumulator(alignment) for name, alignment in PROTOCOLS.items()}
-    per: dict[str, dict] = {}
-    skipped_samples = 0
-    for s in _progress(todo, desc="consistency", unit="clip"):
-        p = predictions[s.token]
-        if s.camera is None or not s.history_frames or abs(s.frame_dt_s - p.dt_s) > 1e-9:
-            skipped_samples += 1
-            continue
-        frames = [load_frame(s.history_frames[-1]), *load_clip(p.video)]
-        T = min(len(frames) - 1, len(p.trajectory))
-        r = vo.estimate(frames[:T + 1], s.camera.K, clip_id=s.token)
-        vo_xy = camera_track_on_ground(r.T_wc, s.camera.cam_to_ego)[None, :T]
-        ref_xy = reference_camera_track(p.trajectory[:T], s.camera.cam_to_ego)[None]
-        row = {"vo_ok": bool(r.ok), "vo_reason": r.reason}
-        lever = np.asarray(s.camera.cam_to_ego)[:2, 3]
-        for name, acc in accs.items():
-            res = acc.update(vo_xy, ref_xy)
-            row[name] = float(res.per_sample[0])
-            if name == "consistency_sim2":
-                row["consistency_scale"] = float(res.s[0])
-                # the aligned VO camera track in the ego frame, for plots and 3-D inspection
-                row["vo_track_sim2"] = (res.aligned[0] + lever).tolist()
-        per[s.token] = row
-    metrics = {}
-    for name, acc in accs.items():
-        metrics[name] = metric_entry(acc.compute(), unit="m", higher_is_better=False, n=acc.count, protocol=name,
-                                     excluded=acc.excluded, backend=getattr(vo, "name", str(backend)),
-                                     evaluated=len(todo), skipped_samples=skipped_samples)
-    return metrics, per, {}
-
-
-def score_video_quality(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, device="auto",
-                        max_samples: int | None = None, fid_protocol="fid_tf1_bilinear",
-                        fvd_protocol="fvd_tfhub_8f") -> tuple[dict, dict, dict]:
-    """FID (frames) and FVD (clips) of the predicted future videos against the GT future frames."""
-    from vatools.metrics.frechet import GaussianStats, frechet_distance
-
-    from . import registry
-    from .video import load_clip
-    from .weights import WeightsError
-
-    todo = [s for s in samples if predictions[s.token].video is not None and len(s.future_frames) >= 8]
-    if not todo:
-        return {}, {}, {"fid": "no video predictions with 8 GT future frames", "fvd": "no video predictions"}
-    if max_samples is not None and len(todo) > max_samples:
-        step = len(todo) / max_samples
-        todo = [todo[int(i * step)] for i in range(max_samples)]
-    metrics, skipped = {}, {}
-    for name, factory, protocol in (("fid", "fid_inception", fid_protocol), ("fvd", "i3d_tfhub", fvd_protocol)):
-        try:
-            extractor = registry.features.get(factory)(protocol=protocol, device=device)
-        except (WeightsError, ImportError) as exc:
-            log.warning("%s skipped: %s", name, exc)
-            skipped[name] = str(exc)
-            continue
-        real, fake = GaussianStats(protocol={"name": protocol}), GaussianStats(protocol={"name": protocol})
-        for s in _progress(todo, desc=name, unit="clip"):
-            gt = np.stack([load_frame(f) for f in s.future_frames[:8]])
-            pred = np.stack(load_clip(predictions[s.token].video)[:8])
-            if name == "fid":
-                real.update(extractor(gt))
-                fake.update(extractor(pred))
-            else:
-                real.update(extractor(gt[None]))
-                fake.update(extractor(pred[None]))
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # n <= d is reported in the record instead
-            value = frechet_distance(real, fake) if real.n >= 2 else None
-        metrics[name] = metric_entry(value, unit=None, higher_is_better=False, n=real.n, protocol=protocol,
-                                     weights_sha256=extractor.weights_sha256, rank_deficient=real.n <= real.dim)
-    return metrics, {}, skipped
 
 
 def _check_out(out, overwrite: bool) -> Path | None:
