@@ -26,11 +26,12 @@ def box_corners(cx, cy, yaw, length, width) -> np.ndarray:
     return np.stack([x, y], -1)
 
 
-def boxes_overlap(a, b) -> np.ndarray:
+def boxes_overlap(a, b, *, touching: bool = False) -> np.ndarray:
     """Separating-axis test for oriented boxes ``a``, ``b`` given as ``(..., 5)`` arrays; broadcasts.
 
     For each of the four candidate axes (the two edge normals of each box) the boxes' projections must
-    overlap by a positive amount; the test is exact for rectangles.
+    overlap by a positive amount; the test is exact for rectangles. ``touching=True`` also counts boxes
+    that only share boundary points (shapely's ``intersects``, which NAVSIM uses).
     """
     a = np.asarray(a, np.float64)
     b = np.asarray(b, np.float64)
@@ -43,13 +44,14 @@ def boxes_overlap(a, b) -> np.ndarray:
     # cosines between the boxes' axes: |u_a · u_b| etc.
     c_ll = np.abs(ca * cb + sa * sb)   # a-length axis vs b-length axis
     c_lw = np.abs(-ca * sb + sa * cb)  # a-length axis vs b-width axis
+    apart = np.greater if touching else np.greater_equal
     separated = np.zeros(np.broadcast(dx, c_ll).shape, bool)
     # axes of a: (ca, sa) and (-sa, ca)
-    separated |= np.abs(dx * ca + dy * sa) >= ha_l + hb_l * c_ll + hb_w * c_lw
-    separated |= np.abs(-dx * sa + dy * ca) >= ha_w + hb_l * c_lw + hb_w * c_ll
+    separated |= apart(np.abs(dx * ca + dy * sa), ha_l + hb_l * c_ll + hb_w * c_lw)
+    separated |= apart(np.abs(-dx * sa + dy * ca), ha_w + hb_l * c_lw + hb_w * c_ll)
     # axes of b: (cb, sb) and (-sb, cb)
-    separated |= np.abs(dx * cb + dy * sb) >= hb_l + ha_l * c_ll + ha_w * c_lw
-    separated |= np.abs(-dx * sb + dy * cb) >= hb_w + ha_l * c_lw + ha_w * c_ll
+    separated |= apart(np.abs(dx * cb + dy * sb), hb_l + ha_l * c_ll + ha_w * c_lw)
+    separated |= apart(np.abs(-dx * sb + dy * cb), hb_w + ha_l * c_lw + ha_w * c_ll)
     return ~separated
 
 

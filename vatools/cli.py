@@ -27,6 +27,12 @@ def _add_planning_arg(p: argparse.ArgumentParser) -> None:
                         "uniad_legacy, vad_legacy, bevplanner_legacy, or 'all'")
 
 
+def _add_pdms_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pdms", default="navsim_v1.1", type=lambda v: None if v == "none" else v,
+                   help="PDMS protocol: navsim_v1.1 (default), navsim_v1.0, or none; runs where the dataset "
+                        "supplies PDMS scenes")
+
+
 def _dataset_options(args) -> dict:
     opts = {}
     if args.dataset == "synthetic":
@@ -44,6 +50,11 @@ def _print_summary(result) -> None:
           "used; L2 in m, Col in %")
     print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows([(result.summary["model"]["name"],
                                                                        result.summary)]), digits=2))
+    if "pdms" in result.summary["metrics"]:
+        print(f"NAVSIM PDMS, protocol {result.summary['metrics']['pdms']['protocol']!r} "
+              f"({result.summary['metrics']['pdms']['n']} scenes); sub-scores are means of per-scene values")
+        print(markdown_table(["model", *PDMS_COLUMNS], pdms_rows([(result.summary["model"]["name"],
+                                                                  result.summary)]), digits=3))
     if result.out_dir is not None:
         print(f"run directory: {result.out_dir}")
 
@@ -54,7 +65,7 @@ def cmd_evaluate(args) -> int:
     result = evaluate(args.model, args.dataset, out=args.out, split=args.split, root=args.root, mode=args.mode,
                       batch_size=args.batch_size, planning=args.planning, checkpoint=args.checkpoint,
                       vo_backend=args.vo_backend, consistency_max_samples=args.consistency_samples,
-                      video_max_samples=args.video_samples, device=args.device,
+                      video_max_samples=args.video_samples, device=args.device, pdms=args.pdms,
                       dataset_options=_dataset_options(args), overwrite=args.overwrite)
     _print_summary(result)
     return 0
@@ -65,7 +76,7 @@ def cmd_score(args) -> int:
 
     result = score(args.predictions, args.dataset, out=args.out, split=args.split, root=args.root,
                    planning=args.planning, allow_missing=args.allow_missing, dataset_options=_dataset_options(args),
-                   overwrite=args.overwrite)
+                   pdms=args.pdms, overwrite=args.overwrite)
     _print_summary(result)
     return 0
 
@@ -120,6 +131,41 @@ def planning_rows(runs) -> list[list]:
     return rows
 
 
+PDMS_COLUMNS = ("NC", "DAC", "TTC", "C", "EP", "PDMS")
+_PDMS_KEYS = ("pdms/no_at_fault_collisions", "pdms/drivable_area_compliance", "pdms/time_to_collision_within_bound",
+              "pdms/comfort", "pdms/ego_progress", "pdms")
+
+
+def pdms_rows(runs) -> list[list]:
+    """Table rows of PDMS and its sub-scores (NAVSIM's column order in papers)."""
+    return [[label, *[summary["metrics"][k]["value"] if k in summary["metrics"] else None for k in _PDMS_KEYS]]
+            for label, summary in runs]
+
+
+def cmd_pdms_aggregate(args) -> int:
+    import json
+
+    from .metrics.pdms_csv import reaggregate
+
+    out = reaggregate(args.csv, allow_missing=args.allow_missing)
+    if args.json:
+        print(json.dumps({k: v for k, v in out.items() if k != "average_row"}, indent=2))
+    else:
+        print(f"{args.csv}: {out['n_scored']} scored, {out['n_failed']} failed (excluded)")
+        from .tables import markdown_table
+        print(markdown_table(["column", "mean"], [[k, v] for k, v in out["metrics"].items()], digits=6))
+    if out["score_formula_violations"]:
+        print(f"rows whose score != NC*DAC*(5EP+5TTC+2C)/12: {out['score_formula_violations'][:10]}", file=sys.stderr)
+    if not out["has_average_row"]:
+        print("the file has no 'average' row to check", file=sys.stderr)
+    elif out["average_mismatch"]:
+        print(f"the file's average row disagrees with its rows: {out['average_mismatch']}", file=sys.stderr)
+        return 1
+    else:
+        print("the file's average row matches the re-aggregation")
+    return 1 if out["score_formula_violations"] else 0
+
+
 def cmd_demo(args) -> int:
     from .registry import open_dataset
     from .runner import evaluate
@@ -139,6 +185,10 @@ def cmd_demo(args) -> int:
     print(f"open-loop planning, protocol {planning['name']!r} (L2 {planning['reported_as']['L2']}, "
           f"collision {planning['reported_as']['Col']}, {planning['num_used']} samples used); L2 in m, Col in %")
     print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows(runs), digits=2))
+    if "pdms" in summary["metrics"]:
+        print(f"NAVSIM PDMS, protocol {summary['metrics']['pdms']['protocol']!r}, on the "
+              f"{summary['metrics']['pdms']['n']} samples with 5 s of future; PDM-Closed reference re-implemented")
+        print(markdown_table(["model", *PDMS_COLUMNS], pdms_rows(runs), digits=3))
     # the GT-reference row of the video-action consistency table: VO on the GT future video vs the GT trajectory
     ref = evaluate("ground_truth", "synthetic", split="test", mode="joint", out=out / "ground_truth_video",
                    dataset_options={"scenes": args.scenes, "seed": args.seed}, video_quality=False,
@@ -373,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="score FID/FVD on an evenly spaced subset of this many samples")
     p.add_argument("--device", default="auto", help="feature extraction device (auto: cuda if available)")
     _add_planning_arg(p)
+    _add_pdms_arg(p)
     p.add_argument("--out", default=None, help="run directory to write")
     p.add_argument("--overwrite", action="store_true", help="replace a finished run in --out")
     _add_dataset_args(p)
@@ -394,10 +445,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("predictions")
     _add_planning_arg(p)
     p.add_argument("--allow-missing", action="store_true", help="score the predicted tokens, report the others")
+    _add_pdms_arg(p)
     p.add_argument("--out", default=None)
     p.add_argument("--overwrite", action="store_true")
     _add_dataset_args(p)
     p.set_defaults(func=cmd_score)
+
+    p = sub.add_parser("pdms-aggregate", help="re-aggregate a NAVSIM v1 PDMS CSV and check its average row")
+    p.add_argument("csv")
+    p.add_argument("--allow-missing", action="store_true",
+                   help="exclude failed scenes (valid=False) from the means, as NAVSIM does, instead of failing")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_pdms_aggregate)
 
     p = sub.add_parser("validate", help="check a predictions file; one line per problem")
     p.add_argument("file")

@@ -17,7 +17,8 @@ from .errors import PredictionsFileError
 from .io import read_predictions, write_predictions
 from .results import PREDICTIONS, SUMMARY, RunResult, new_summary, token_list_sha256, write_run
 from .schema import Prediction, Sample
-from .scoring import _progress, planning_conventions, score_consistency, score_samples, score_video_quality
+from .scoring import (_progress, planning_conventions, score_consistency, score_pdms, score_samples,
+                      score_video_quality)
 
 log = logging.getLogger("vatools.runner")
 
@@ -84,26 +85,46 @@ def _check_out(out, overwrite: bool) -> Path | None:
     return out
 
 
-def _finish(summary, metrics, rows, predictions, out) -> RunResult:
+def _finish(summary, metrics, rows, predictions, out, pdms_results=()) -> RunResult:
     summary["metrics"].update(metrics)
     result = RunResult(summary, rows)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_predictions(out / PREDICTIONS, predictions)
+        if pdms_results:
+            from vatools.metrics.pdms_csv import write_navsim_csv
+            (out / "tables").mkdir(exist_ok=True)
+            write_navsim_csv(pdms_results, out / "tables" / "pdms_navsim.csv")
         write_run(out, result)
     return result
+
+
+def _add_pdms(summary, metrics, rows, loader, samples, predictions, protocol) -> list:
+    if protocol is None:
+        summary["skipped"]["pdms"] = "PDMS not requested"
+        return []
+    p_metrics, p_rows, skipped, results = score_pdms(loader, samples, predictions, protocol=protocol)
+    metrics.update(p_metrics)
+    summary["skipped"].update(skipped)
+    if p_metrics:
+        summary["protocols"]["pdms"] = {"name": protocol, "reference": "PDM-Closed (vatools re-implementation)",
+                                        "csv": "tables/pdms_navsim.csv"}
+    for row in rows:
+        row.update(p_rows.get(row["token"], {}))
+    return results
 
 
 def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None, mode: str = "trajectory",
              batch_size: int = 64, planning: Sequence[str] | str = "vatools", checkpoint=None, tokens=None,
              vo_backend: str = "opencv", consistency_max_samples: int | None = None, device: str = "auto",
-             video_quality: bool = True, video_max_samples: int | None = None,
+             video_quality: bool = True, video_max_samples: int | None = None, pdms: str | None = "navsim_v1.1",
              model_options: dict | None = None, dataset_options: dict | None = None,
              overwrite: bool = False) -> RunResult:
     """Run ``model`` (a name or an object) on ``dataset`` (a name or a loader) and score it.
 
     ``planning`` names the planning preset(s): the first is the headline protocol, the others are reported
-    beside it as ``<preset>/L2@1s`` …; ``"all"`` scores every preset.
+    beside it as ``<preset>/L2@1s`` …; ``"all"`` scores every preset. ``pdms`` names the PDMS protocol
+    (None skips it); it runs where the dataset supplies PDMS scenes.
     """
     out = _check_out(out, overwrite)
     model_options = dict(model_options or {})
@@ -123,8 +144,9 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
                           protocols={"planning": protocol},
                           config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
                                   "planning": [c.name for c in (conv, *extra)], "vo_backend": vo_backend,
-                                  "dataset_options": dataset_options,
+                                  "dataset_options": dataset_options, "pdms": pdms,
                                   "consistency_max_samples": consistency_max_samples})
+    pdms_results = _add_pdms(summary, metrics, rows, loader, samples, predictions, pdms)
     _add_consistency(summary, metrics, rows, samples, predictions, vo_backend, consistency_max_samples)
     if not video_quality:
         summary["skipped"].update({"fid": "video quality not requested", "fvd": "video quality not requested"})
@@ -134,12 +156,12 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
         metrics.update(v_metrics)
         summary["skipped"].update(v_skipped)
     _record_failures(summary, loader)
-    return _finish(summary, metrics, rows, predictions, out)
+    return _finish(summary, metrics, rows, predictions, out, pdms_results)
 
 
 def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None,
           planning: Sequence[str] | str = "vatools", allow_missing: bool = False,
-          dataset_options: dict | None = None,
+          pdms: str | None = "navsim_v1.1", dataset_options: dict | None = None,
           overwrite: bool = False) -> RunResult:
     """Score a predictions file (or a ``{token: Prediction}`` mapping) against ``dataset``."""
     out = _check_out(out, overwrite)
@@ -167,12 +189,13 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
                           dataset=_dataset_info(loader, [s.token for s in samples]),
                           protocols={"planning": protocol},
                           config={"command": "score", "predictions": source, "allow_missing": allow_missing,
-                                  "dataset_options": dataset_options,
+                                  "dataset_options": dataset_options, "pdms": pdms,
                                   "planning": [c.name for c in (conv, *extra)]})
     if missing:
         summary["missing_predictions"] = {"count": len(missing), "tokens": missing}
+    pdms_results = _add_pdms(summary, metrics, rows, loader, samples, predictions, pdms)
     _record_failures(summary, loader)
-    return _finish(summary, metrics, rows, predictions, out)
+    return _finish(summary, metrics, rows, predictions, out, pdms_results)
 
 
 def _planning(planning, loader):

@@ -226,3 +226,51 @@ def score_video_quality(samples: Sequence[Sample], predictions: Mapping[str, Pre
         metrics[name] = metric_entry(value, unit=None, higher_is_better=False, n=real.n, protocol=protocol,
                                      weights_sha256=extractor.weights_sha256, rank_deficient=real.n <= real.dim)
     return metrics, {}, skipped
+
+
+def score_pdms(loader, samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
+               protocol: str = "navsim_v1.1") -> tuple[dict, dict, dict, list]:
+    """NAVSIM PDMS of the predicted trajectories on the samples the dataset has PDMS scenes for.
+
+    The dataset supplies scenes through ``loader.pdm_scene(token)`` (None for a sample that has none, e.g.
+    less than 5 s of future). Plans must be 8 poses at 0.5 s; predictions with another shape are an error.
+    Returns metric records (``pdms`` and its sub-scores), per-sample values, ``skipped`` reasons and the
+    :class:`~vatools.metrics.pdms.PDMSResult` list (for NAVSIM's CSV).
+    """
+    from vatools.metrics import pdms
+
+    if not hasattr(loader, "pdm_scene"):
+        return {}, {}, {"pdms": f"dataset {getattr(loader, 'name', loader)!r} provides no PDMS scenes "
+                                "(map polygons, route and GT objects)"}, []
+    scenes, plans, not_eligible = [], [], []
+    for s in samples:
+        scene = loader.pdm_scene(s.token)
+        if scene is None:
+            not_eligible.append(s.token)
+            continue
+        p = predictions[s.token]
+        if p.trajectory is None:
+            return {}, {}, {"pdms": "the model returned no trajectory"}, []
+        if abs(p.dt_s - pdms.AGENT_FRAME_DT_S) > 1e-9 or len(p.trajectory) < 8:
+            raise PredictionsFileError(f"PDMS needs 8 poses at 0.5 s, got {len(p.trajectory)} at {p.dt_s} s",
+                                       token=s.token, column="trajectory")
+        scenes.append(scene)
+        plans.append(p.trajectory[:8])
+    if not scenes:
+        return {}, {}, {"pdms": "no sample has a PDMS scene (NAVSIM scenes need 5 s of future)"}, []
+    results = []
+    chunk = 256
+    for i in _progress(range(0, len(scenes), chunk), desc="pdms", unit="chunk"):
+        results += pdms.score_scenes(scenes[i:i + chunk], plans[i:i + chunk], protocol=protocol)
+    agg = pdms.aggregate(results)
+    extra = {"not_eligible": len(not_eligible)}
+    metrics = {"pdms": metric_entry(agg["metrics"]["score"], unit=None, higher_is_better=True, n=agg["n_scored"],
+                                    protocol=protocol, **extra)}
+    for name in pdms.RESULT_COLUMNS[:-1]:
+        metrics[f"pdms/{name}"] = metric_entry(agg["metrics"][name], unit=None, higher_is_better=True,
+                                               n=agg["n_scored"], protocol=protocol)
+    per = {r.token: {"pdms": r.score, **{f"pdms_{c}": getattr(r, c) for c in pdms.RESULT_COLUMNS[:-1]},
+                     "pdms_gate": r.gate, "pdms_collision_track": r.collision_track,
+                     "pdms_collision_type": r.collision_type, "pdms_comfort_failed": ",".join(r.comfort_failed)}
+           for r in results}
+    return metrics, per, {}, results

@@ -7,9 +7,12 @@ sees here are exactly those any other tool would read from the files.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 from ..loaders.folder import FolderLoader
 from .benchmark import ensure_benchmark
-from .world import SPLITS
+from .pdms_scenes import pdm_scenes
+from .world import SPLITS, make_scene
 
 
 class SyntheticLoader(FolderLoader):
@@ -35,3 +38,15 @@ class SyntheticLoader(FolderLoader):
         self.seed = int(seed)
         path = ensure_benchmark(scenes=self.num_scenes, seed=self.seed, fps=fps, image_format=image_format, root=root)
         super().__init__(path, split=split, on_error=on_error, verify=verify)
+
+    def pdm_scene(self, token: str):
+        """The PDMS inputs of ``token`` (a :class:`~vatools.metrics.pdms.PDMScene`), or None when its anchor
+        has less than the 5 s of future NAVSIM's scenes have."""
+        scene_name = token.rsplit("-k", 1)[0]
+        index = int(scene_name.rsplit("-", 1)[1])
+        return _scene_pdm(self.seed, index).get(token)
+
+
+@lru_cache(maxsize=256)
+def _scene_pdm(seed: int, index: int) -> dict:
+    return pdm_scenes(make_scene(seed, index))

@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shapely.geometry import LineString, Polygon
+from shapely.ops import unary_union
+
 from .road import LANE_WIDTH_M, Route, drivable_polygons, smooth_step
 
 #: Bump when the world or its renderer changes, so cached benchmarks are regenerated.
@@ -81,6 +84,17 @@ class LaneLine:
 
 
 @dataclass
+class MapLane:
+    """A lane polygon for map-based metrics (PDMS): ``ring (P, 2)`` global, ``layer`` ``"lane"`` or
+    ``"lane_connector"``, ``on_route`` when it carries the ego's direction of travel on its route."""
+
+    lane_id: str
+    layer: str
+    ring: np.ndarray
+    on_route: bool
+
+
+@dataclass
 class Prop:
     """A static roadside object for the renderer: a building or a pole, as an upright box."""
 
@@ -110,6 +124,9 @@ class Scene:
     lane_lines: list[LaneLine]
     props: list[Prop] = field(default_factory=list)
     start_timestamp_us: int = 0
+    lanes: list[MapLane] = field(default_factory=list)
+    intersections: list[np.ndarray] = field(default_factory=list)
+    speed_limit_mps: float = 15.0
 
     @property
     def num_keyframes(self) -> int:
@@ -212,6 +229,20 @@ def _lane_lines(route: Route, own_lanes: int, oncoming_lanes: int, right_edge: f
     return lines
 
 
+def _road_lanes(road: Route, name: str, own_lanes: int, oncoming_lanes: int) -> list[MapLane]:
+    """Lane polygons of a road whose ego-direction lane 0 is centred on ``road`` (oncoming lanes to its left)."""
+    half = LANE_WIDTH_M / 2
+    out = []
+    for i in range(own_lanes):
+        strip = road.strip(half + i * LANE_WIDTH_M, half - i * LANE_WIDTH_M)
+        out.append(MapLane(f"{name}-fwd{i}", "lane", np.asarray(strip.exterior.coords)[:-1], True))
+    centre = half + (own_lanes - 1) * LANE_WIDTH_M
+    for j in range(oncoming_lanes):
+        strip = road.strip(centre + (j + 1) * LANE_WIDTH_M, -(centre + j * LANE_WIDTH_M))
+        out.append(MapLane(f"{name}-back{j}", "lane", np.asarray(strip.exterior.coords)[:-1], False))
+    return out
+
+
 def _props(rng, route: Route, right: float, left: float) -> list[Prop]:
     """Buildings and poles beside the road (texture and parallax for visual odometry)."""
     props = []
@@ -275,6 +306,8 @@ def make_scene(seed: int, index: int) -> Scene:
     strips = [base.strip(left_extent, right_extent)]
     lines = _lane_lines(base, own_lanes, oncoming_lanes, right_extent, left_extent)
     roads = [(base, left_extent, right_extent)]
+    lanes = _road_lanes(base, "road", own_lanes, oncoming_lanes)
+    intersections: list[np.ndarray] = []
     if junction is not None:
         approach, radius, sign = junction
         # the main road continues straight through the junction; the crossing road carries the exit lane
@@ -295,6 +328,15 @@ def make_scene(seed: int, index: int) -> Scene:
         lines = [ln for ln in lines if len(ln.points) > 1]
         roads = [(straight, ext, half + 0.5), (crossing, ext, half + 0.5)]
         right_extent = half + 0.5
+        lanes = _road_lanes(straight, "main", 1, 1) + _road_lanes(crossing, "cross", 1, 1)
+        turn = route.strip(half, half)
+        lanes.append(MapLane("turn", "lane_connector", np.asarray(turn.exterior.coords)[:-1], True))
+        # the junction area: the disc the painted lines stop at, and a margin around the turn itself
+        theta = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+        disc = Polygon(box_centre + (radius + LANE_WIDTH_M) * np.stack([np.cos(theta), np.sin(theta)], -1))
+        near = route.at(np.linspace(approach - 10.0, approach + radius * np.pi / 2 + 10.0, 80))
+        junction_area = unary_union([disc, LineString(near[:, :2]).buffer(half + 2.0)])
+        intersections.append(np.asarray(junction_area.convex_hull.exterior.coords)[:-1])
 
     s0 = 20.0
     agents: list[AgentTrack] = []
@@ -374,4 +416,5 @@ def make_scene(seed: int, index: int) -> Scene:
     return Scene(name=f"syn-{seed}-{index:04d}", index=index, seed=seed, scenario=scenario, split=split_of(index),
                  route=route, ego_poses=ego_poses, ego_speed=ego_speed, agents=agents,
                  drivable_area=drivable_polygons(strips), lane_lines=lines, props=props,
-                 start_timestamp_us=1_700_000_000_000_000 + index * 60_000_000)
+                 start_timestamp_us=1_700_000_000_000_000 + index * 60_000_000, lanes=lanes,
+                 intersections=intersections, speed_limit_mps=v_desired)

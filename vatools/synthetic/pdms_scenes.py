@@ -1,0 +1,95 @@
+"""PDMS scenes of the synthetic world: what a NAVSIM metric cache holds, built from the simulated scene.
+
+An anchor keyframe qualifies when 5 s of future exist (NAVSIM's 10 future frames), so that the GT objects
+cover the whole observation window; later anchors have no PDMS scene (and are reported as such).
+Map layers: ``roadblock`` = the drivable area (lanes plus parking strips), ``lane`` per direction,
+``lane_connector`` for a junction turn, ``intersection`` = the junction disc. The route centerline is the
+ego's route; the speed limit is its cruise speed. Initial state: rear-axle pose, speed along the heading,
+longitudinal acceleration from the speed profile and lateral acceleration ``v * yaw rate``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from ..metrics.pdms import AGENT_FRAME_DT_S, AGENT_FRAMES, AgentFrame, PDMScene
+from ..frames import wrap_angle
+from .samples import FIRST_ANCHOR, LAST_ANCHOR
+from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
+
+FUTURE_TICKS = int(round((AGENT_FRAMES - 1) * AGENT_FRAME_DT_S / TICK_DT_S))
+
+
+def navsim_type(category: str) -> str:
+    """NAVSIM's object type for a nuScenes-style category name."""
+    if category.startswith("vehicle.bicycle") or category.startswith("vehicle.motorcycle"):
+        return "bicycle"
+    if category.startswith("vehicle."):
+        return "vehicle"
+    if category.startswith("human."):
+        return "pedestrian"
+    if category == "movable_object.trafficcone":
+        return "traffic_cone"
+    if category == "movable_object.barrier":
+        return "barrier"
+    return "generic_object"
+
+
+def _agent_frame(scene: Scene, tick: int) -> AgentFrame:
+    prev = max(tick - 1, 0)
+    nxt = min(tick + 1, len(scene.ego_poses) - 1)
+    agents = scene.agents
+    pose = np.array([a.poses[tick] for a in agents]).reshape(-1, 3)
+    vel = np.array([(a.poses[nxt, :2] - a.poses[prev, :2]) / ((nxt - prev) * TICK_DT_S) for a in agents]).reshape(-1, 2)
+    return AgentFrame(
+        track_ids=np.array([a.track_id for a in agents], dtype=object),
+        types=np.array([navsim_type(a.category) for a in agents], dtype=object),
+        x=pose[:, 0], y=pose[:, 1], yaw=pose[:, 2],
+        length=np.array([a.length for a in agents], float), width=np.array([a.width for a in agents], float),
+        vx=vel[:, 0], vy=vel[:, 1])
+
+
+def _initial_state(scene: Scene, tick: int) -> np.ndarray:
+    prev, nxt = max(tick - 1, 0), min(tick + 1, len(scene.ego_poses) - 1)
+    dt = (nxt - prev) * TICK_DT_S
+    v = float(scene.ego_speed[tick])
+    ax = float(scene.ego_speed[nxt] - scene.ego_speed[prev]) / dt
+    yaw_rate = float(wrap_angle(scene.ego_poses[nxt, 2] - scene.ego_poses[prev, 2])) / dt
+    x, y, yaw = scene.ego_poses[tick]
+    return np.array([x, y, yaw, v, 0.0, ax, v * yaw_rate])
+
+
+def scene_map(scene: Scene) -> tuple[dict, list[str]]:
+    """``(map_polygons, route_lane_ids)`` of a synthetic scene, global frame."""
+    polygons = {"roadblock": {f"{scene.name}-road{i}": _poly(r) for i, r in enumerate(scene.drivable_area)},
+                "lane": {}, "lane_connector": {},
+                "intersection": {f"{scene.name}-junction{i}": _poly(r) for i, r in enumerate(scene.intersections)}}
+    route = []
+    for lane in scene.lanes:
+        polygons[lane.layer][lane.lane_id] = _poly(lane.ring)
+        if lane.on_route:
+            route.append(lane.lane_id)
+    return {k: v for k, v in polygons.items() if v}, route
+
+
+def _poly(ring):
+    p = Polygon(ring)
+    return p if p.is_valid else p.buffer(0)
+
+
+def pdm_scenes(scene: Scene) -> dict[str, PDMScene]:
+    """PDMS scenes of every qualifying anchor of ``scene``, keyed by sample token."""
+    polygons, route = scene_map(scene)
+    last_tick = len(scene.ego_poses) - 1
+    out = {}
+    for k in range(FIRST_ANCHOR, LAST_ANCHOR + 1):
+        tick = k * TICKS_PER_KEYFRAME
+        if tick + FUTURE_TICKS > last_tick:
+            break
+        frames = [_agent_frame(scene, tick + j * TICKS_PER_KEYFRAME) for j in range(AGENT_FRAMES)]
+        token = f"{scene.name}-k{k:02d}"
+        out[token] = PDMScene(token=token, initial_state=_initial_state(scene, tick), agents=frames,
+                              map_polygons=polygons, route_lane_ids=route, centerline=scene.route.xy,
+                              speed_limit_mps=scene.speed_limit_mps)
+    return out
