@@ -1,0 +1,103 @@
+"""Helpers the dataset loaders share: quaternions and yaw conventions, flat SE(2) frames, safe pickles.
+
+Quaternions are ``(w, x, y, z)``. Two yaw formulas are in use by the anchors and differ when roll or pitch
+are large (they agree to ~0.002° on real, nearly flat data):
+
+* :func:`yaw_zyx` = ``atan2(2(wz + xy), 1 - 2(y² + z²))``: the heading of the rotated x axis (nuScenes
+  devkit ``quaternion_yaw``, UniAD, VAD); :func:`vatools.frames.yaw_from_quaternion` is the same formula.
+* :func:`yaw_pyquaternion` = ``atan2(2(wz - xy), 1 - 2(y² + z²))``: pyquaternion's ``yaw_pitch_roll[0]``
+  (NAVSIM's ``_build_ego_status`` and OpenScene).
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+
+from vatools.frames import yaw_from_quaternion
+
+yaw_zyx = yaw_from_quaternion
+
+
+def yaw_pyquaternion(q) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_matrix(q) -> np.ndarray:
+    """``(3, 3)`` rotation of a unit ``(w, x, y, z)`` quaternion (normalised first)."""
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def transform(rotation_q, translation) -> np.ndarray:
+    """``(4, 4)`` homogeneous transform from a quaternion and a translation."""
+    T = np.eye(4)
+    T[:3, :3] = quaternion_matrix(rotation_q)
+    T[:3, 3] = np.asarray(translation, np.float64)[:3]
+    return T
+
+
+def command_from_future(xy_end, valid: bool, threshold_m: float = 2.0) -> str:
+    """UniAD/VAD's command from the last valid GT future point (ego frame, y left): privileged information."""
+    if not valid:
+        return "straight"
+    y = float(xy_end[1])
+    return "left" if y >= threshold_m else ("right" if y <= -threshold_m else "straight")
+
+
+def on_grid(timestamps_us, dt_s: float, tolerance_s: float) -> np.ndarray:
+    """Whether each timestamp lies on ``t0 + k dt`` (k = its index) within ``tolerance_s``; the first is t0.
+
+    A False entry marks a dropped or inserted frame: steps from there on are not at the nominal spacing.
+    """
+    t = np.asarray(timestamps_us, np.float64) * 1e-6
+    expected = t[0] + dt_s * np.arange(len(t))
+    ok = np.abs(t - expected) <= tolerance_s
+    return np.logical_and.accumulate(ok)
+
+
+# ------------------------------------------------------------------------------------------ safe pickles
+class RestrictedUnpickler(pickle.Unpickler):
+    """Loads builtin containers, numpy arrays, dtypes and scalars; refuses every other global by name.
+
+    Nothing outside the allow-list is imported or called, so a pickle whose ``__reduce__`` names
+    ``os.system`` (or anything else) raises before it can run.
+    """
+
+    ALLOWED = {
+        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode"),
+        ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "complex"),
+        ("collections", "OrderedDict"),
+    }
+
+    def find_class(self, module, name):
+        if (module, name) not in self.ALLOWED:
+            raise pickle.UnpicklingError(f"refusing to load global {module}.{name}: only builtin containers and "
+                                         "numpy arrays are allowed in dataset pickles")
+        if module.startswith("numpy"):
+            try:
+                from numpy._core import multiarray
+            except ImportError:  # numpy < 2
+                from numpy.core import multiarray
+            return getattr(multiarray, name) if name in ("_reconstruct", "scalar") else getattr(np, name)
+        if module == "_codecs":
+            import codecs
+            return codecs.encode
+        if module == "collections":
+            import collections
+            return collections.OrderedDict
+        import builtins
+        return getattr(builtins, name)
+
+
+def load_pickle(path):
+    """Unpickle ``path`` with :class:`RestrictedUnpickler`."""
+    with open(path, "rb") as f:
+        return RestrictedUnpickler(f).load()

@@ -1,0 +1,274 @@
+"""``NavsimLoader``: NAVSIM / OpenScene scenes read from the log pickles, without nuplan-devkit.
+
+Layout: ``root/navsim_logs/<split>/<log>.pkl`` (a list of 2 Hz frame dicts per nuPlan log) and
+``root/sensor_blobs/<split>/<log>/CAM_F0/*.jpg``. Pickles go through a restricted unpickler (builtin
+containers, numpy arrays, dtypes and scalars only; anything else is refused, naming the global).
+
+Scenes as NAVSIM's ``filter_scenes`` builds them: windows of ``history`` (4) + ``future`` (10) consecutive
+frames of a log with stride ``frame_interval`` (1, as navtest); the current frame is index ``history - 1``
+and names the scene; windows shorter than that at a log end are dropped, and so are scenes whose current
+frame has no route (empty ``roadblock_ids``). Every window's timestamps are checked against the 0.5 s grid:
+steps after a gap (OpenScene drops frames with missing sensors) are invalid and ``meta["timestamp_gap"]``
+is set.
+
+Per scene, in the current frame's rear-axle frame (x forward, y left): the GT trajectory is the next 8 poses
+(x, y, yaw) with yaw from pyquaternion's ``yaw_pitch_roll[0]`` (as NAVSIM); the ego velocity is
+``ego_dynamic_state[:2]``; the command is the route-based ``driving_command`` one-hot (left, forward, right,
+unknown -> None); agents are ``anns`` boxes of the current and future frames moved into the current frame,
+with NAVSIM's class names mapped to nuScenes-style categories (:data:`CATEGORY`); the camera is CAM_F0 with
+``cam_to_ego = lidar2ego @ sensor2lidar``.
+
+PDMS: :meth:`NavsimLoader.pdm_scene` builds a :class:`~vatools.metrics.pdms.PDMScene` from the pickles (the
+initial state and the GT objects of the current + 10 future frames) and a map record the user supplies in
+``maps_dir/<token>.json``: ``{"map_polygons": {layer: {id: WKT}}, "route_lane_ids": [...],
+"centerline": [[x, y], ...], "speed_limit_mps": float (optional), "reference": 41 x 11 states (optional)}``
+in the global frame (NAVSIM takes these from the nuPlan maps, which vatools does not read).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from vatools.errors import DatasetError
+from vatools.frames import compose, global_to_ego_poses
+from vatools.schema import AgentBoxes, Camera, Sample
+
+from .base import ON_ERROR, SampleIndex
+from .common import load_pickle, on_grid, transform, yaw_pyquaternion
+
+FRAME_DT_S = 0.5
+CAMERA = "CAM_F0"
+#: NAVSIM class -> nuScenes-style category (what vatools' planning metrics match on)
+CATEGORY = {"vehicle": "vehicle.car", "pedestrian": "human.pedestrian.adult", "bicycle": "vehicle.bicycle",
+            "traffic_cone": "movable_object.trafficcone", "barrier": "movable_object.barrier",
+            "czone_sign": "movable_object.czone_sign", "generic_object": "movable_object.generic"}
+NAVSIM_TYPE = {v: k for k, v in CATEGORY.items()}
+COMMANDS = ("left", "straight", "right", None)
+TRAJECTORY_POSES = 8
+
+
+def read_token_file(path) -> list[str]:
+    """Tokens from a text file (one per line) or a NAVSIM scene-filter YAML (its ``tokens:`` list)."""
+    lines = [ln.strip() for ln in Path(path).read_text().splitlines()]
+    if not str(path).endswith((".yaml", ".yml")):
+        return [ln for ln in lines if ln and not ln.startswith("#")]
+    tokens, inside = [], False
+    for ln in lines:
+        if ln.startswith("tokens:"):
+            inside = True
+        elif inside and ln.startswith("- "):
+            tokens.append(ln[2:].strip().strip("'\""))
+        elif inside and ln and not ln.startswith("#"):
+            break
+    return tokens
+
+
+class NavsimLoader(SampleIndex):
+    """NAVSIM scenes of one split.
+
+    Args:
+        root: the OpenScene data root (holding ``navsim_logs/`` and ``sensor_blobs/``).
+        split: the data split folder, e.g. ``"mini"``, ``"test"`` (navtest), ``"trainval"``.
+        tokens: keep only these scene tokens (a list, or a token file / scene-filter YAML such as navtest's).
+        history, future, frame_interval, has_route: NAVSIM's ``SceneFilter`` (defaults: navtest).
+        maps_dir: folder of per-token PDMS map records (default ``root/pdms_maps/<split>`` when it exists).
+        on_error: ``"raise"`` or ``"skip"`` for missing camera files.
+        verify: ``"exists"`` or ``"none"`` (frame files are checked when a sample is loaded).
+        image_size: CAM_F0 (width, height); the pickles do not store it (OpenScene: 1920 x 1080).
+    """
+
+    name = "navsim"
+
+    def __init__(self, root, split: str = "mini", tokens=None, history: int = 4, future: int = 10,
+                 frame_interval: int = 1, has_route: bool = True, maps_dir=None, on_error: str = "raise",
+                 verify: str = "exists", image_size=(1920, 1080), gap_tolerance_s: float = 0.1):
+        if on_error not in ON_ERROR:
+            raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+        if future < TRAJECTORY_POSES:
+            raise ValueError(f"future must be >= {TRAJECTORY_POSES} frames (the 4 s GT trajectory)")
+        self.root, self.split = Path(root), split
+        self.on_error, self.verify = on_error, verify
+        self.history, self.future, self.frame_interval, self.has_route = history, future, frame_interval, has_route
+        self.image_size, self.gap_tolerance_s = tuple(image_size), gap_tolerance_s
+        default_maps = self.root / "pdms_maps" / split
+        self.maps_dir = Path(maps_dir) if maps_dir is not None else (default_maps if default_maps.is_dir() else None)
+        if isinstance(tokens, (str, os.PathLike)):
+            tokens = read_token_file(tokens)
+        self.token_filter = None if tokens is None else list(tokens)
+        logs = self.root / "navsim_logs" / split
+        if not logs.is_dir():
+            raise DatasetError(f"no NAVSIM log folder for split {split!r}", path=str(logs))
+        self._log_paths = sorted(logs.glob("*.pkl"))
+        if not self._log_paths:
+            raise DatasetError("no log pickles", path=str(logs))
+
+    @cached_property
+    def _scenes(self) -> dict[str, tuple[list[dict], int, str]]:
+        """token -> (frames of its log, index of the current frame, log path)."""
+        scenes = {}
+        n = self.history + self.future
+        for path in self._log_paths:
+            try:
+                frames = load_pickle(path)
+            except pickle.UnpicklingError as exc:
+                raise DatasetError(str(exc), path=str(path)) from None
+            except (EOFError, ValueError, TypeError) as exc:
+                raise DatasetError(f"corrupt log pickle ({exc})", path=str(path)) from None
+            if not isinstance(frames, list):
+                raise DatasetError("a NAVSIM log pickle is a list of frame dicts", path=str(path))
+            for start in range(0, len(frames) - n + 1, self.frame_interval):
+                current = start + self.history - 1
+                frame = frames[current]
+                if not isinstance(frame, dict) or "token" not in frame:
+                    raise DatasetError(f"frame {current} is not a frame dict with a token", path=str(path))
+                if self.has_route and not frame.get("roadblock_ids"):
+                    continue
+                scenes[frame["token"]] = (frames, current, str(path))
+        if self.token_filter is not None:
+            missing = [t for t in self.token_filter if t not in scenes]
+            if missing:
+                raise DatasetError(f"{len(missing)} requested tokens are not scenes of split {self.split!r} "
+                                   f"(first: {missing[0]!r})", token=missing[0])
+            scenes = {t: scenes[t] for t in self.token_filter}
+        return scenes
+
+    def _all_tokens(self) -> list[str]:
+        return list(self._scenes)
+
+    @staticmethod
+    def _get(frame: dict, key: str, token: str, path: str):
+        if key not in frame:
+            raise DatasetError(f"frame lacks {key!r}", path=path, token=token, field=key)
+        return frame[key]
+
+    def _pose(self, frame: dict, token: str, path: str) -> np.ndarray:
+        t = np.asarray(self._get(frame, "ego2global_translation", token, path), float)
+        q = np.asarray(self._get(frame, "ego2global_rotation", token, path), float)
+        return np.array([t[0], t[1], float(yaw_pyquaternion(q))])
+
+    def _load(self, token: str) -> Sample:
+        frames, cur, path = self._scenes[token]
+        window = frames[cur - self.history + 1:cur + 1 + self.future]
+        current = frames[cur]
+        ego = self._pose(current, token, path)
+        times = [int(self._get(f, "timestamp", token, path)) for f in window]
+        # each side of the current frame stays valid while it is on the 0.5 s grid seen from the current frame
+        hist_valid = on_grid(times[:self.history][::-1], -FRAME_DT_S, self.gap_tolerance_s)[::-1]
+        fut_valid = on_grid(times[self.history - 1:], FRAME_DT_S, self.gap_tolerance_s)[1:TRAJECTORY_POSES + 1]
+        gap = not (hist_valid.all() and on_grid(times[self.history - 1:], FRAME_DT_S, self.gap_tolerance_s).all())
+        poses = np.stack([self._pose(f, token, path) for f in window])
+        rel = global_to_ego_poses(poses, ego)
+        traj = rel[self.history:self.history + TRAJECTORY_POSES].copy()
+        n_valid = int(np.argmin(fut_valid)) if not fut_valid.all() else TRAJECTORY_POSES
+        if n_valid < TRAJECTORY_POSES:
+            traj[n_valid:] = traj[n_valid - 1] if n_valid else 0.0
+        dyn = np.asarray(self._get(current, "ego_dynamic_state", token, path), float)
+        cmd = np.asarray(current.get("driving_command", [0, 0, 0, 1]))
+        command = COMMANDS[int(np.argmax(cmd))] if cmd.any() else None
+        frame_paths = []
+        for f in window[:self.history + TRAJECTORY_POSES]:
+            cams = self._get(f, "cams", token, path)
+            if CAMERA not in cams:
+                raise DatasetError(f"frame has no {CAMERA}", path=path, token=token, field="cams")
+            p = str(self.root / "sensor_blobs" / self.split / cams[CAMERA]["data_path"])
+            if self.verify == "exists" and not os.path.isfile(p):
+                raise DatasetError("frame file not found", path=p, token=token, field="frames")
+            frame_paths.append(p)
+        return Sample(
+            token=token, dataset=self.name, scene=str(current.get("log_name", "")), timestamp_us=times[self.history - 1],
+            trajectory=traj, trajectory_valid=fut_valid, trajectory_dt_s=FRAME_DT_S, ego_velocity=dyn[:2],
+            history_frames=tuple(frame_paths[:self.history]), history_valid=hist_valid,
+            future_frames=tuple(frame_paths[self.history:self.history + n_valid]), frame_dt_s=FRAME_DT_S,
+            history_poses=rel[:self.history], command=command,
+            agents=self._agents(window[self.history - 1:self.history + TRAJECTORY_POSES],
+                                np.concatenate([[True], fut_valid]), ego, token, path),
+            camera=self._camera(current, token, path),
+            meta={"log_name": current.get("log_name"), "timestamp_gap": gap,
+                  "yaw_formula": "pyquaternion yaw_pitch_roll[0] (NAVSIM)", "map_location": current.get("map_location")})
+
+    def _camera(self, frame, token, path) -> Camera:
+        cam = self._get(frame, "cams", token, path)[CAMERA]
+        sensor2lidar = np.eye(4)
+        sensor2lidar[:3, :3] = np.asarray(cam["sensor2lidar_rotation"], float)
+        sensor2lidar[:3, 3] = np.asarray(cam["sensor2lidar_translation"], float)
+        lidar2ego = transform(self._get(frame, "lidar2ego_rotation", token, path),
+                              self._get(frame, "lidar2ego_translation", token, path))
+        return Camera(K=np.asarray(cam["cam_intrinsic"], float), cam_to_ego=lidar2ego @ sensor2lidar,
+                      width=int(self.image_size[0]), height=int(self.image_size[1]), name=CAMERA)
+
+    def _global_boxes(self, frame, token, path):
+        """Track tokens, NAVSIM types, and global (x, y, yaw), length, width, global (vx, vy) of a frame's boxes."""
+        anns = self._get(frame, "anns", token, path)
+        boxes = np.asarray(anns.get("gt_boxes", np.zeros((0, 7))), float).reshape(-1, 7)
+        names, tracks = list(anns.get("gt_names", [])), list(anns.get("track_tokens", []))
+        if not (len(names) == len(tracks) == len(boxes)):
+            raise DatasetError(f"anns lists differ in length (boxes {len(boxes)}, names {len(names)}, tracks "
+                               f"{len(tracks)})", path=path, token=frame.get("token"), field="anns")
+        pose = self._pose(frame, token, path)
+        glob = compose(pose, np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 6]], -1)) if len(boxes) else np.zeros((0, 3))
+        vel = np.asarray(anns.get("gt_velocity_3d", np.zeros((len(boxes), 3))), float).reshape(-1, 3)[:, :2]
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        gvel = np.stack([c * vel[:, 0] - s * vel[:, 1], s * vel[:, 0] + c * vel[:, 1]], -1)
+        return [str(t) for t in tracks], [str(n) for n in names], glob, boxes[:, 3], boxes[:, 4], gvel
+
+    def _agents(self, frames, valid, ego, token, path) -> AgentBoxes | None:
+        per = [self._global_boxes(f, token, path) if ok else ([], [], None, None, None, None)
+               for f, ok in zip(frames, valid)]
+        ids = sorted({t for p in per for t in p[0]})
+        steps = TRAJECTORY_POSES + 1
+        if not ids:
+            return None
+        col = {t: j for j, t in enumerate(ids)}
+        category = ["unknown"] * len(ids)
+        centers, size = np.zeros((steps, len(ids), 2)), np.ones((steps, len(ids), 2))
+        yaw, ok = np.zeros((steps, len(ids))), np.zeros((steps, len(ids)), bool)
+        for k, (tracks, names, glob, length, width, _) in enumerate(per):
+            if not tracks:
+                continue
+            rel = global_to_ego_poses(glob, ego)
+            for i, t in enumerate(tracks):
+                j = col[t]
+                centers[k, j], yaw[k, j], size[k, j], ok[k, j] = rel[i, :2], rel[i, 2], (length[i], width[i]), True
+                category[j] = CATEGORY.get(names[i], names[i])
+        return AgentBoxes(centers=centers, size=size, yaw=yaw, valid=ok, category=np.array(category, dtype=object),
+                          track_id=np.array(ids, dtype=object), token=token)
+
+    # ------------------------------------------------------------------------------------------ PDMS
+    def pdm_scene(self, token: str):
+        """The PDMS inputs of ``token`` (None when no map record exists for it)."""
+        from vatools.metrics.pdms import AGENT_FRAMES, AgentFrame, PDMScene
+
+        if self.maps_dir is None:
+            return None
+        record_path = self.maps_dir / f"{token}.json"
+        if not record_path.exists():
+            return None
+        frames, cur, path = self._scenes[token]
+        if cur + AGENT_FRAMES > len(frames):
+            return None
+        try:
+            record = json.loads(record_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"invalid JSON ({exc.msg})", path=str(record_path), token=token) from None
+        for key in ("map_polygons", "route_lane_ids", "centerline"):
+            if key not in record:
+                raise DatasetError(f"map record lacks {key!r}", path=str(record_path), token=token, field=key)
+        current = frames[cur]
+        ego = self._pose(current, token, path)
+        dyn = np.asarray(self._get(current, "ego_dynamic_state", token, path), float)
+        agents = []
+        for f in frames[cur:cur + AGENT_FRAMES]:
+            tracks, names, glob, length, width, gvel = self._global_boxes(f, token, path)
+            agents.append(AgentFrame(np.array(tracks, dtype=object), np.array(names, dtype=object),
+                                     glob[:, 0], glob[:, 1], glob[:, 2], length, width, gvel[:, 0], gvel[:, 1]))
+        reference = np.asarray(record["reference"], float) if record.get("reference") is not None else None
+        return PDMScene(token=token, initial_state=np.concatenate([ego, dyn[:4]]), agents=agents,
+                        map_polygons=record["map_polygons"], route_lane_ids=record["route_lane_ids"],
+                        centerline=np.asarray(record["centerline"], float), reference=reference,
+                        speed_limit_mps=record.get("speed_limit_mps"))

@@ -1,0 +1,324 @@
+"""``NuScenesLoader``: samples of any nuScenes-schema release read straight from its 13 JSON tables.
+
+No nuscenes-devkit: the loader builds its own reverse index (token -> row, ``sample_data`` channel through
+calibrated_sensor -> sensor, keyframe ``sample_data`` per sample and channel, annotations per sample). Lyft
+L5's release in this schema is tolerated: float timestamps (rounded to µs) and ``prev``/``next`` links to rows
+that are absent (treated as the end of the chain).
+
+Conventions (as UniAD/VAD, but in the ego frame rather than the LiDAR frame):
+
+* Anchors are keyframes (``sample`` rows) of the selected scenes, in chain order.
+* The ego pose of a keyframe is the ``ego_pose`` of its LIDAR_TOP keyframe ``sample_data`` (CAM_FRONT's when a
+  release has no LIDAR_TOP); the nuScenes ego frame is the rear-axle frame, x forward, y left, z up.
+* **Yaw-only flat frame**: poses are (x, y, yaw) with yaw = ``atan2(2(wz + xy), 1 - 2(y² + z²))`` (the devkit's
+  ``quaternion_yaw``); roll and pitch are dropped. Trajectory, history poses and agent boxes are expressed in
+  the flat ego frame of the anchor.
+* The GT trajectory is the next ``horizon`` keyframes; steps past the scene end, or after a keyframe gap (a
+  timestamp off the 0.5 s grid by more than ``gap_tolerance_s``), are invalid and repeat the last valid pose.
+* Ego velocity: centred difference of the neighbouring keyframes' positions divided by their timestamp
+  difference (one-sided at scene ends), rotated into the anchor's flat ego frame.
+* Agents: every annotation of the anchor and future keyframes, box centre and yaw in the anchor frame, size
+  ``[w, l, h]`` -> (length, width); track id = instance token, category = the ``category`` name.
+* Command: None (nuScenes has no route). ``command="gt_future"`` sets UniAD/VAD's command derived from the GT
+  endpoint (lateral ±2 m), which leaks the answer: the sample's ``meta["command_privileged"]`` says so.
+* Frames: CAM_FRONT keyframe images (paths, loaded lazily), ``history`` of them ending at the anchor (padded
+  with the earliest available and flagged invalid at scene starts).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import defaultdict
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from vatools.errors import DatasetError
+from vatools.frames import global_to_ego_poses, rotate_points
+from vatools.schema import AgentBoxes, Camera, Sample
+
+from .base import ON_ERROR, SampleIndex
+from .common import command_from_future, on_grid, transform, yaw_zyx
+
+TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
+          "sample_annotation", "sample_data", "scene", "sensor", "visibility")
+REQUIRED = ("calibrated_sensor", "category", "ego_pose", "instance", "sample", "sample_annotation", "sample_data",
+            "scene", "sensor")
+CAMERA = "CAM_FRONT"
+POSE_CHANNELS = ("LIDAR_TOP", CAMERA)
+KEYFRAME_DT_S = 0.5
+
+
+def _split_table() -> dict[str, set[str]]:
+    data = json.loads(resources.files("vatools.loaders").joinpath("data", "nuscenes_splits.json").read_text())
+    out = {}
+    for name, spec in data.items():
+        if name == "source":
+            continue
+        numbers = []
+        for part in spec.split(","):
+            a, _, b = part.partition("-")
+            numbers += range(int(a), int(b or a) + 1)
+        out[name] = {f"scene-{n:04d}" for n in numbers}
+    return out
+
+
+#: the devkit's scene-name splits (``nuscenes/utils/splits.py``)
+SPLITS = ("train", "val", "test", "mini_train", "mini_val")
+
+
+class NuScenesLoader(SampleIndex):
+    """Keyframe samples of a nuScenes-schema dataset.
+
+    Args:
+        root: the dataroot (holding ``<version>/*.json`` and the ``samples/`` image folders).
+        version: the table folder, e.g. ``"v1.0-mini"``, ``"v1.0-trainval"``, ``"v1.01-train"`` (Lyft).
+        split: a devkit split name (:data:`SPLITS`), a sequence of scene names, or None for every scene.
+        history: history CAM_FRONT frames including the anchor's (4 = 1.5 s).
+        horizon: future keyframes (8 = 4 s).
+        command: None or ``"gt_future"`` (privileged, see the module docstring).
+        on_error: ``"raise"`` or ``"skip"`` for missing image files.
+        verify: ``"exists"`` (check every frame file when a sample is loaded) or ``"none"``.
+        gap_tolerance_s: how far a keyframe may sit off the 0.5 s grid before it counts as a gap.
+    """
+
+    name = "nuscenes"
+    splits = SPLITS
+
+    def __init__(self, root, version: str = "v1.0-mini", split=None, history: int = 4, horizon: int = 8,
+                 command: str | None = None, on_error: str = "raise", verify: str = "exists",
+                 gap_tolerance_s: float = 0.15):
+        if on_error not in ON_ERROR:
+            raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+        if verify not in ("exists", "none"):
+            raise ValueError(f"verify must be 'exists' or 'none', got {verify!r}")
+        if command not in (None, "gt_future"):
+            raise ValueError(f"command must be None or 'gt_future', got {command!r}")
+        self.root = Path(root)
+        self.version = version
+        self.on_error, self.verify, self.command_mode = on_error, verify, command
+        self.history, self.horizon, self.gap_tolerance_s = int(history), int(horizon), float(gap_tolerance_s)
+        self.split = split
+        self.tables = self._read_tables()
+        if isinstance(split, str):
+            if split not in SPLITS:
+                raise ValueError(f"unknown nuScenes split {split!r}; expected one of {SPLITS} or a list of "
+                                 "scene names")
+            self.scene_names = _split_table()[split]
+        else:
+            self.scene_names = None if split is None else set(split)
+        self._index()
+
+    # ------------------------------------------------------------------------------------ tables
+    def _read_tables(self) -> dict[str, dict[str, dict]]:
+        folder = self.root / self.version
+        if not folder.is_dir():
+            raise DatasetError(f"no table folder {self.version!r} under the dataroot", path=str(folder))
+        tables = {}
+        for name in TABLES:
+            path = folder / f"{name}.json"
+            if not path.exists():
+                if name in REQUIRED:
+                    raise DatasetError("required nuScenes table missing", path=str(path))
+                tables[name] = {}
+                continue
+            try:
+                rows = json.loads(path.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise DatasetError(f"invalid JSON ({exc})", path=str(path)) from None
+            if not isinstance(rows, list):
+                raise DatasetError("a nuScenes table is a JSON list of records", path=str(path))
+            table = {}
+            for i, row in enumerate(rows):
+                if not isinstance(row, dict) or "token" not in row:
+                    raise DatasetError(f"record {i} has no token", path=str(path))
+                table[row["token"]] = row
+            tables[name] = table
+        return tables
+
+    def _field(self, table: str, token: str, field: str):
+        row = self.tables[table].get(token)
+        if row is None:
+            raise DatasetError(f"links to a missing {table} record", path=str(self.root / self.version / f"{table}.json"),
+                               token=token, field=field)
+        if field not in row:
+            raise DatasetError(f"{table} record lacks field {field!r}", token=token, field=field,
+                               path=str(self.root / self.version / f"{table}.json"))
+        return row[field]
+
+    def _index(self) -> None:
+        t = self.tables
+        channel_of_cs = {tok: t["sensor"].get(cs.get("sensor_token"), {}).get("channel")
+                         for tok, cs in t["calibrated_sensor"].items()}
+        self._keyframe_data: dict[str, dict[str, dict]] = defaultdict(dict)
+        for sd in t["sample_data"].values():
+            if sd.get("is_key_frame"):
+                channel = channel_of_cs.get(sd.get("calibrated_sensor_token"))
+                if channel is not None:
+                    self._keyframe_data[sd["sample_token"]][channel] = sd
+        self._anns: dict[str, list[dict]] = defaultdict(list)
+        for ann in t["sample_annotation"].values():
+            self._anns[ann["sample_token"]].append(ann)
+        self._category_of_instance = {tok: t["category"].get(inst.get("category_token"), {}).get("name", "unknown")
+                                      for tok, inst in t["instance"].items()}
+        # keyframe chains per scene: heads are samples whose prev is empty or missing (Lyft's dangling links)
+        by_scene: dict[str, list[dict]] = defaultdict(list)
+        for s in t["sample"].values():
+            by_scene[s["scene_token"]].append(s)
+        self._chain: dict[str, list[str]] = {}
+        self._pos: dict[str, tuple[str, int]] = {}
+        tokens = []
+        scenes = sorted(t["scene"].values(), key=lambda sc: sc.get("name", ""))
+        for scene in scenes:
+            if self.scene_names is not None and scene.get("name") not in self.scene_names:
+                continue
+            members = sorted(by_scene.get(scene["token"], []), key=lambda s: s["timestamp"])
+            present = {s["token"] for s in members}
+            chain: list[str] = []
+            for head in (s for s in members if s.get("prev") not in present):
+                tok = head["token"]
+                while tok in present and tok not in chain:
+                    chain.append(tok)
+                    tok = t["sample"][tok].get("next", "")
+            self._chain[scene["token"]] = chain
+            for i, tok in enumerate(chain):
+                self._pos[tok] = (scene["token"], i)
+            tokens += chain
+        self._tokens = tokens
+
+    def _all_tokens(self) -> list[str]:
+        return self._tokens
+
+    # ------------------------------------------------------------------------------------ per sample
+    def _pose_record(self, sample_token: str) -> dict:
+        data = self._keyframe_data.get(sample_token, {})
+        for channel in POSE_CHANNELS:
+            if channel in data:
+                pose = self.tables["ego_pose"].get(data[channel].get("ego_pose_token"))
+                if pose is None:
+                    raise DatasetError("the keyframe's ego_pose record is missing", token=sample_token,
+                                       field="ego_pose_token", path=str(self.root / self.version / "ego_pose.json"))
+                return pose
+        raise DatasetError(f"no keyframe sample_data of {POSE_CHANNELS} for the ego pose", token=sample_token,
+                           field="sample_data")
+
+    @cached_property
+    def _flat_poses(self) -> dict[str, tuple[np.ndarray, int]]:
+        """(x, y, yaw) and integer µs timestamp of every indexed keyframe."""
+        out = {}
+        for tok in self._tokens:
+            pose = self._pose_record(tok)
+            q = pose["rotation"]
+            out[tok] = (np.array([pose["translation"][0], pose["translation"][1], float(yaw_zyx(q))]),
+                        int(round(self.tables["sample"][tok]["timestamp"])))
+        return out
+
+    def _camera(self, token: str) -> tuple[Camera, dict]:
+        sd = self._keyframe_data.get(token, {}).get(CAMERA)
+        if sd is None:
+            raise DatasetError(f"the sample has no {CAMERA} keyframe", token=token, field="sample_data")
+        cs = self.tables["calibrated_sensor"].get(sd["calibrated_sensor_token"])
+        if cs is None or not cs.get("camera_intrinsic"):
+            raise DatasetError(f"{CAMERA} calibration missing or without intrinsics", token=token,
+                               field="calibrated_sensor.camera_intrinsic")
+        T = transform(cs["rotation"], cs["translation"])
+        return Camera(K=np.asarray(cs["camera_intrinsic"], float), cam_to_ego=T, width=int(sd["width"]),
+                      height=int(sd["height"]), name=CAMERA), sd
+
+    def _frame_path(self, token: str) -> str | None:
+        sd = self._keyframe_data.get(token, {}).get(CAMERA)
+        return None if sd is None else str(self.root / sd["filename"])
+
+    def _load(self, token: str) -> Sample:
+        scene_token, i = self._pos[token]
+        chain = self._chain[scene_token]
+        poses = self._flat_poses
+        ego, t0 = poses[token]
+        # future keyframes: valid while they exist and stay on the 0.5 s grid
+        fut = chain[i + 1:i + 1 + self.horizon]
+        times = [t0] + [poses[f][1] for f in fut]
+        grid = on_grid(times, KEYFRAME_DT_S, self.gap_tolerance_s)[1:]
+        valid = np.zeros(self.horizon, bool)
+        valid[:len(fut)] = grid
+        gap = len(fut) > 0 and not grid.all()
+        n_valid = int(valid.sum())
+        traj = np.zeros((self.horizon, 3))
+        if n_valid:
+            traj[:n_valid] = global_to_ego_poses(np.stack([poses[f][0] for f in fut[:n_valid]]), ego)
+            traj[n_valid:] = traj[n_valid - 1]
+        # history keyframes, oldest first, ending at the anchor
+        hist = chain[max(0, i - self.history + 1):i + 1]
+        h_times = [poses[h][1] for h in hist][::-1]
+        h_grid = on_grid(h_times, -KEYFRAME_DT_S, self.gap_tolerance_s)[::-1]
+        pad = self.history - len(hist)
+        hist_tokens = [hist[0]] * pad + hist
+        hist_valid = np.concatenate([np.zeros(pad, bool), h_grid])
+        history_poses = global_to_ego_poses(np.stack([poses[h][0] for h in hist_tokens]), ego)
+        velocity = self._velocity(chain, i, ego)
+        camera, _ = self._camera(token)
+        frames = []
+        for tok in hist_tokens + fut[:n_valid]:
+            path = self._frame_path(tok)
+            if path is None:
+                raise DatasetError(f"keyframe has no {CAMERA} image", token=token, field="sample_data")
+            if self.verify == "exists" and not os.path.isfile(path):
+                raise DatasetError("frame file not found", path=path, token=token, field="frames")
+            frames.append(path)
+        scene = self.tables["scene"].get(scene_token, {})
+        meta = {"scene_description": scene.get("description", ""), "pose_channel": self._pose_channel(token),
+                "yaw_formula": "zyx (devkit quaternion_yaw)", "frame": "flat (yaw-only) ego frame",
+                "timestamp_gap": bool(gap or not h_grid[pad:].all())}
+        command = None
+        if self.command_mode == "gt_future":
+            command = command_from_future(traj[n_valid - 1] if n_valid else (0.0, 0.0), n_valid > 0)
+            meta["command_privileged"] = "derived from the GT future endpoint (UniAD/VAD rule); leaks the answer"
+        return Sample(
+            token=token, dataset=self.name, scene=scene.get("name", scene_token), timestamp_us=t0,
+            trajectory=traj, trajectory_valid=valid, trajectory_dt_s=KEYFRAME_DT_S, ego_velocity=velocity,
+            history_frames=tuple(frames[:self.history]), history_valid=hist_valid,
+            future_frames=tuple(frames[self.history:]), frame_dt_s=KEYFRAME_DT_S, history_poses=history_poses,
+            command=command, agents=self._agents([token] + fut, valid, ego, token), camera=camera, meta=meta)
+
+    def _pose_channel(self, token: str) -> str:
+        data = self._keyframe_data.get(token, {})
+        return next(c for c in POSE_CHANNELS if c in data)
+
+    def _velocity(self, chain, i, ego) -> np.ndarray:
+        poses = self._flat_poses
+        lo, hi = max(i - 1, 0), min(i + 1, len(chain) - 1)
+        if lo == hi:
+            return np.zeros(2)
+        (p0, t0), (p1, t1) = poses[chain[lo]], poses[chain[hi]]
+        dt = (t1 - t0) * 1e-6
+        if dt <= 0:
+            raise DatasetError("keyframe timestamps do not increase", token=chain[i], field="timestamp")
+        return rotate_points((p1[:2] - p0[:2]) / dt, -ego[2])
+
+    def _agents(self, step_tokens, valid, ego, token) -> AgentBoxes | None:
+        steps = self.horizon + 1
+        per_step = [self._anns.get(tok, []) if k == 0 or valid[k - 1] else [] for k, tok in enumerate(step_tokens)]
+        instances = sorted({a["instance_token"] for anns in per_step for a in anns})
+        if not instances:
+            return None
+        col = {inst: j for j, inst in enumerate(instances)}
+        m = len(instances)
+        centers, size = np.zeros((steps, m, 2)), np.ones((steps, m, 2))
+        yaw, ok = np.zeros((steps, m)), np.zeros((steps, m), bool)
+        for k, anns in enumerate(per_step):
+            for a in anns:
+                j = col[a["instance_token"]]
+                w, length = float(a["size"][0]), float(a["size"][1])
+                if not (w > 0 and length > 0 and all(math.isfinite(v) for v in a["translation"][:2])):
+                    raise DatasetError("annotation with a non-positive size or a non-finite position",
+                                       token=a["token"], field="sample_annotation.size")
+                pose = global_to_ego_poses(np.array([a["translation"][0], a["translation"][1],
+                                                     float(yaw_zyx(a["rotation"]))]), ego)
+                centers[k, j], yaw[k, j], size[k, j], ok[k, j] = pose[:2], pose[2], (length, w), True
+        return AgentBoxes(centers=centers, size=size, yaw=yaw, valid=ok,
+                          category=np.array([self._category_of_instance.get(i, "unknown") for i in instances],
+                                            dtype=object),
+                          track_id=np.array(instances, dtype=object), token=token)
