@@ -25,6 +25,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from vatools.metrics import exact_sum
+
 from .align import AlignFlag, Alignment, apply, fit, rotation_angle
 
 #: protocol name -> alignment
@@ -77,7 +79,8 @@ def consistency_error(vo_xy, ref_xy, alignment="sim2", valid=None) -> Consistenc
 
 
 class ConsistencyAccumulator:
-    """Streaming mean of per-sample consistency errors; state: sum, count and excluded count."""
+    """Streaming mean of per-sample consistency errors; state: exact sum (units of 2**-1074, see
+    :mod:`vatools.metrics.exact_sum`), count and excluded count, so merged shards give identical means."""
 
     name = "consistency"
     unit = "m"
@@ -88,14 +91,14 @@ class ConsistencyAccumulator:
         self.reset()
 
     def reset(self) -> None:
-        self.sum = 0.0
+        self.sum = 0
         self.count = 0
         self.excluded = 0
 
     def update(self, vo_xy, ref_xy, valid=None) -> ConsistencyResult:
         r = consistency_error(vo_xy, ref_xy, self.alignment, valid)
         ok = r.included
-        self.sum += float(r.per_sample[ok].sum())
+        self.sum += exact_sum.scaled(r.per_sample[ok])
         self.count += int(ok.sum())
         self.excluded += int((~ok).sum())
         return r
@@ -109,14 +112,14 @@ class ConsistencyAccumulator:
         return self
 
     def compute(self) -> float:
-        return self.sum / self.count if self.count else float("nan")
+        return exact_sum.mean(self.sum, self.count)
 
     def state_dict(self) -> dict:
         return {"alignment": self.alignment, "sum": self.sum, "count": self.count, "excluded": self.excluded}
 
     def load_state_dict(self, state: dict) -> None:
         self.alignment = state["alignment"]
-        self.sum, self.count, self.excluded = float(state["sum"]), int(state["count"]), int(state["excluded"])
+        self.sum, self.count, self.excluded = int(state["sum"]), int(state["count"]), int(state["excluded"])
 
 
 def consistency_table(runs: Mapping[str, Mapping[str, Mapping[str, float]]], *,

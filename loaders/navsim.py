@@ -47,8 +47,7 @@ CAMERA = "CAM_F0"
 #: NAVSIM class -> nuScenes-style category (what vatools' planning metrics match on)
 CATEGORY = {"vehicle": "vehicle.car", "pedestrian": "human.pedestrian.adult", "bicycle": "vehicle.bicycle",
             "traffic_cone": "movable_object.trafficcone", "barrier": "movable_object.barrier",
-            "czone_sign": "movable_object.czone_sign", "generic_object": "movable_object.generic"}
-NAVSIM_TYPE = {v: k for k, v in CATEGORY.items()}
+            "czone_sign": "movable_object.barrier", "generic_object": "movable_object.debris"}
 COMMANDS = ("left", "straight", "right", None)
 TRAJECTORY_POSES = 8
 

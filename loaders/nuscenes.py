@@ -18,7 +18,8 @@ Conventions (as UniAD/VAD, but in the ego frame rather than the LiDAR frame):
 * Ego velocity: centred difference of the neighbouring keyframes' positions divided by their timestamp
   difference (one-sided at scene ends), rotated into the anchor's flat ego frame.
 * Agents: every annotation of the anchor and future keyframes, box centre and yaw in the anchor frame, size
-  ``[w, l, h]`` -> (length, width); track id = instance token, category = the ``category`` name.
+  ``[w, l, h]`` -> (length, width); track id = instance token, category = the ``category`` name (Lyft's
+  class names are mapped to nuScenes categories, :data:`LYFT_CATEGORIES`).
 * Command: None (nuScenes has no route). ``command="gt_future"`` sets UniAD/VAD's command derived from the GT
   endpoint (lateral ±2 m), which leaks the answer: the sample's ``meta["command_privileged"]`` says so.
 * Frames: CAM_FRONT keyframe images (paths, loaded lazily), ``history`` of them ending at the anchor (padded
@@ -51,6 +52,11 @@ REQUIRED = ("calibrated_sensor", "category", "ego_pose", "instance", "sample", "
 CAMERA = "CAM_FRONT"
 POSE_CHANNELS = ("LIDAR_TOP", CAMERA)
 KEYFRAME_DT_S = 0.5
+#: Lyft L5's class names (same schema, other names) -> nuScenes categories; nuScenes names pass unchanged
+LYFT_CATEGORIES = {"car": "vehicle.car", "truck": "vehicle.truck", "bus": "vehicle.bus.rigid",
+                   "other_vehicle": "vehicle.construction", "emergency_vehicle": "vehicle.emergency.police",
+                   "motorcycle": "vehicle.motorcycle", "bicycle": "vehicle.bicycle",
+                   "pedestrian": "human.pedestrian.adult", "animal": "animal"}
 
 
 def _split_table() -> dict[str, set[str]]:
@@ -163,8 +169,9 @@ class NuScenesLoader(SampleIndex):
         self._anns: dict[str, list[dict]] = defaultdict(list)
         for ann in t["sample_annotation"].values():
             self._anns[ann["sample_token"]].append(ann)
-        self._category_of_instance = {tok: t["category"].get(inst.get("category_token"), {}).get("name", "unknown")
-                                      for tok, inst in t["instance"].items()}
+        names = {tok: c.get("name", "unknown") for tok, c in t["category"].items()}
+        self._category_of_instance = {tok: LYFT_CATEGORIES.get(n, n) for tok, inst in t["instance"].items()
+                                      for n in [names.get(inst.get("category_token"), "unknown")]}
         # keyframe chains per scene: heads are samples whose prev is empty or missing (Lyft's dangling links)
         by_scene: dict[str, list[dict]] = defaultdict(list)
         for s in t["sample"].values():

@@ -1,4 +1,4 @@
-"""NAVSIM v1 ``run_pdm_score`` CSV files: read, re-aggregate, check, write.
+"""NAVSIM v1 ``run_pdm_score`` CSV files: read, re-aggregate, check, and produce.
 
 Layout (pandas ``to_csv`` defaults): an unnamed integer index column, then ``token, valid`` and the
 :data:`~vatools.metrics.pdms.RESULT_COLUMNS`; failed scenes have ``valid=False`` and empty metric cells; the
@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
 from .pdms import RESULT_COLUMNS, PDMSResult
 
 AVERAGE_TOKEN = "average"
@@ -121,8 +120,8 @@ def _cell(value) -> str:
     return repr(float(value))
 
 
-def write_navsim_csv(results: Sequence[PDMSResult], path) -> Path:
-    """Write per-scene results as NAVSIM's CSV (same columns and ``average`` row), atomically."""
+def navsim_csv(results: Sequence[PDMSResult]) -> str:
+    """Per-scene results as the text of NAVSIM's CSV (same columns and ``average`` row)."""
     rows = [r.row() for r in results]
     for r in rows:
         if not r["valid"]:
@@ -133,4 +132,4 @@ def write_navsim_csv(results: Sequence[PDMSResult], path) -> Path:
     writer.writerow(["", "token", "valid", *RESULT_COLUMNS])
     for i, r in enumerate(rows + [avg]):
         writer.writerow([i, r["token"], _cell(r["valid"]), *(_cell(r[c]) for c in RESULT_COLUMNS)])
-    return atomic_write(path, buf.getvalue().encode())
+    return buf.getvalue()

@@ -33,7 +33,7 @@ from typing import Mapping
 
 import numpy as np
 
-from . import bev_raster
+from . import bev_raster, exact_sum
 from .geometry import boxes_overlap, headings_from_waypoints, point_in_box
 from .protocol_files import load_protocol
 
@@ -361,7 +361,8 @@ def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools
 
 
 class OpenLoopAccumulator:
-    """Streaming open-loop metrics: float64 sums and integer counts per horizon, merged by addition.
+    """Streaming open-loop metrics: exact sums (:mod:`~vatools.metrics.exact_sum`) and integer counts per
+    horizon, merged by addition, so any sharding gives bit-identical results.
 
     ``update`` takes the same arguments as :func:`open_loop_metrics` and returns its per-sample arrays;
     ``compute`` returns the summary; ``merge`` adds another accumulator's state (shards on any executor).
@@ -374,14 +375,14 @@ class OpenLoopAccumulator:
         self.reset()
 
     def reset(self) -> None:
-        self.sums: dict[str, float] = {}
+        self.sums: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self.num_samples = 0
         self.num_used = 0
         self.num_gt_collisions = 0
 
     def _add(self, key, values: np.ndarray, used: np.ndarray) -> None:
-        self.sums[key] = self.sums.get(key, 0.0) + float(np.asarray(values, np.float64)[used].sum())
+        self.sums[key] = self.sums.get(key, 0) + exact_sum.scaled(np.asarray(values, np.float64)[used])
         self.counts[key] = self.counts.get(key, 0) + int(used.sum())
 
     def update(self, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None, gt_yaw=None) -> dict:
@@ -422,7 +423,7 @@ class OpenLoopAccumulator:
         if other.conventions != self.conventions:
             raise ValueError("cannot merge accumulators with different planning conventions")
         for k, v in other.sums.items():
-            self.sums[k] = self.sums.get(k, 0.0) + v
+            self.sums[k] = self.sums.get(k, 0) + v
             self.counts[k] = self.counts.get(k, 0) + other.counts[k]
         self.num_samples += other.num_samples
         self.num_used += other.num_used
@@ -433,7 +434,7 @@ class OpenLoopAccumulator:
         conv = self.conventions
         out: dict = {}
         for k in sorted(self.sums):
-            out[k] = self.sums[k] / self.counts[k] if self.counts[k] else float("nan")
+            out[k] = exact_sum.mean(self.sums[k], self.counts[k])
         tags = [f"{h:g}s" for h in conv.horizons_s]
         for family in ("l2_at", "l2_avg_to", "collision_at", "collision_avg_to", "collision_any_to",
                        "point_collision_at", "point_collision_avg_to"):
@@ -463,7 +464,7 @@ class OpenLoopAccumulator:
 
     def load_state_dict(self, state: dict) -> None:
         self.conventions = PlanningConventions.from_dict(state["conventions"])
-        self.sums = dict(state["sums"])
+        self.sums = {k: int(v) for k, v in state["sums"].items()}
         self.counts = dict(state["counts"])
         self.num_samples = int(state["num_samples"])
         self.num_used = int(state["num_used"])

@@ -199,7 +199,11 @@ def test_real_lyft_nuscenes_schema_tables():
     cs = next(r for r in tables["calibrated_sensor"] if r["token"] == cam["calibrated_sensor_token"])
     np.testing.assert_allclose(s.camera.K, cs["camera_intrinsic"])
     assert (s.camera.width, s.camera.height) == (cam["width"], cam["height"])
-    assert {"car"} & set(s.agents.category)
+    assert set(s.agents.category) <= {"vehicle.car", "vehicle.truck", "human.pedestrian.adult", "vehicle.construction",
+                                      "vehicle.bus.rigid", "vehicle.bicycle", "vehicle.motorcycle", "animal",
+                                      "vehicle.emergency.police"}   # Lyft's names mapped to nuScenes'
+    from vatools.metrics.planning import NUSCENES_CATEGORIES
+    assert set(s.agents.category) <= set(NUSCENES_CATEGORIES)
     # the excerpt ships no images: checking files names the missing one
     with pytest.raises(DatasetError, match="frame file not found"):
         NuScenesLoader(root, version="v1.01-train").get(s.token)

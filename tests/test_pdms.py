@@ -14,7 +14,7 @@ from shapely.geometry import box
 
 from vatools.metrics import pdms
 from vatools.metrics.pdms_comfort import COMFORT_CHECKS, comfort_checks, comfort_signals
-from vatools.metrics.pdms_csv import NavsimCsvError, reaggregate, write_navsim_csv
+from vatools.metrics.pdms_csv import NavsimCsvError, navsim_csv, reaggregate
 from vatools.metrics.pdms_simulation import (HEADING, VX, X, Y, interpolate_trajectory, relative_to_absolute,
                                              simulate)
 
@@ -317,7 +317,8 @@ def test_written_csv_round_trips_and_aggregate_is_strict(tmp_path):
         pdms.aggregate(results)
     agg = pdms.aggregate(results, allow_missing=True, expected=["ok", "bad", "gone"])
     assert agg["failed_tokens"] == ["bad"] and agg["missing_tokens"] == ["gone"] and agg["n_scored"] == 1
-    path = write_navsim_csv(results, tmp_path / "out.csv")
+    path = tmp_path / "out.csv"
+    path.write_text(navsim_csv(results))
     again = reaggregate(path, allow_missing=True)
     assert again["average_mismatch"] == {} and again["metrics"]["score"] == results[0].score == 1.0
 

@@ -27,6 +27,26 @@ def _add_planning_arg(p: argparse.ArgumentParser) -> None:
                         "uniad_legacy, vad_legacy, bevplanner_legacy, or 'all'")
 
 
+METRIC_FAMILIES = ("planning", "pdms", "fid", "fvd", "consistency")
+
+
+def _add_scale_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", default="serial", choices=("serial", "local", "ray"),
+                   help="where planning and PDMS shards run (same numbers on each; default serial)")
+    p.add_argument("--workers", type=int, default=None, help="local/ray: worker processes (default: CPU count)")
+    p.add_argument("--address", default=None, help="ray: address of an existing cluster (default: start one)")
+
+
+def _metric_set(text: str | None) -> set[str]:
+    chosen = set(METRIC_FAMILIES) if text in (None, "all") else {m.strip() for m in text.split(",") if m.strip()}
+    unknown = chosen - set(METRIC_FAMILIES)
+    if unknown:
+        raise SystemExit(f"vatools: unknown metric families {sorted(unknown)}; expected {', '.join(METRIC_FAMILIES)}")
+    if "planning" not in chosen:
+        raise SystemExit("vatools: planning is always scored (it is the per-sample backbone); add it to --metrics")
+    return chosen
+
+
 def _add_pdms_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pdms", default="navsim_v1.1", type=lambda v: None if v == "none" else v,
                    help="PDMS protocol: navsim_v1.1 (default), navsim_v1.0, or none; runs where the dataset "
@@ -62,11 +82,16 @@ def _print_summary(result) -> None:
 def cmd_evaluate(args) -> int:
     from .runner import evaluate
 
+    chosen = _metric_set(args.metrics)
+    if "fid" in chosen and "fvd" not in chosen or "fvd" in chosen and "fid" not in chosen:
+        log.info("FID and FVD are computed together from the same clips")
     result = evaluate(args.model, args.dataset, out=args.out, split=args.split, root=args.root, mode=args.mode,
                       batch_size=args.batch_size, planning=args.planning, checkpoint=args.checkpoint,
-                      vo_backend=args.vo_backend, consistency_max_samples=args.consistency_samples,
-                      video_max_samples=args.video_samples, device=args.device, pdms=args.pdms,
-                      dataset_options=_dataset_options(args), overwrite=args.overwrite)
+                      vo_backend=args.vo_backend, consistency="consistency" in chosen,
+                      consistency_max_samples=args.consistency_samples, video_quality=bool({"fid", "fvd"} & chosen),
+                      video_max_samples=args.video_samples, device=args.device,
+                      pdms=args.pdms if "pdms" in chosen else None, executor=args.executor, workers=args.workers,
+                      address=args.address, dataset_options=_dataset_options(args), overwrite=args.overwrite)
     _print_summary(result)
     return 0
 
@@ -76,7 +101,8 @@ def cmd_score(args) -> int:
 
     result = score(args.predictions, args.dataset, out=args.out, split=args.split, root=args.root,
                    planning=args.planning, allow_missing=args.allow_missing, dataset_options=_dataset_options(args),
-                   pdms=args.pdms, overwrite=args.overwrite)
+                   pdms=args.pdms, executor=args.executor, workers=args.workers, address=args.address,
+                   overwrite=args.overwrite)
     _print_summary(result)
     return 0
 
@@ -142,6 +168,57 @@ def pdms_rows(runs) -> list[list]:
             for label, summary in runs]
 
 
+def _runs(run_dirs) -> list[tuple[str, dict]]:
+    """``(label, summary)`` of ``DIR`` or ``DIR=label`` arguments."""
+    from .results import read_run
+    from .tables import run_label
+
+    runs = []
+    for arg in run_dirs:
+        path, _, label = arg.partition("=")
+        summary = read_run(path).summary
+        runs.append((label or run_label(summary), summary))
+    return runs
+
+
+def cmd_table(args) -> int:
+    from .tables import build_table, render_table
+
+    text = render_table(build_table(_runs(args.runs), args.layout), args.format)
+    if args.out:
+        from .atomic import atomic_write
+        atomic_write(args.out, text)
+    print(text, end="")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .io import read_predictions
+    from .plots import bev_plot, horizon_curves, video_strip
+    from .report import plot_name
+    from .results import PREDICTIONS, read_run
+    from .runner import resolve_dataset
+
+    run = read_run(args.run)
+    out = Path(args.out or Path(args.run) / "plots")
+    written = []
+    if args.token is None:
+        written.append(horizon_curves(_runs([args.run]), out / "horizon.png"))
+    else:
+        ds = run.summary["dataset"]
+        options = dict(ds.get("options") or {})
+        loader = resolve_dataset(ds["name"], split=ds.get("split"), root=ds.get("root"), **options)
+        sample = loader.get(args.token)
+        preds = read_predictions(Path(args.run) / PREDICTIONS)
+        row = next((r for r in run.per_sample if r["token"] == args.token), None)
+        written.append(bev_plot(sample, preds.get(args.token), row, out / plot_name(args.token)))
+        if preds.get(args.token) is not None and preds[args.token].video is not None and sample.future_frames:
+            written.append(video_strip(sample, preds[args.token], out / plot_name(args.token, "video")))
+    for path in written:
+        print(path)
+    return 0
+
+
 def cmd_pdms_aggregate(args) -> int:
     import json
 
@@ -189,6 +266,7 @@ def cmd_demo(args) -> int:
         print(f"NAVSIM PDMS, protocol {summary['metrics']['pdms']['protocol']!r}, on the "
               f"{summary['metrics']['pdms']['n']} samples with 5 s of future; PDM-Closed reference re-implemented")
         print(markdown_table(["model", *PDMS_COLUMNS], pdms_rows(runs), digits=3))
+    _write_demo_tables(out, runs)
     # the GT-reference row of the video-action consistency table: VO on the GT future video vs the GT trajectory
     ref = evaluate("ground_truth", "synthetic", split="test", mode="joint", out=out / "ground_truth_video",
                    dataset_options={"scenes": args.scenes, "seed": args.seed}, video_quality=False,
@@ -208,8 +286,30 @@ def cmd_demo(args) -> int:
         print(f"  FVD (fvd_tfhub_8f):     GT vs GT {vq['fvd'][0]:.1f}, GT vs blurred+noisy {vq['fvd'][1]:.1f}")
     except WeightsError as exc:
         print(f"FID/FVD skipped: {exc}")
-    print(f"run directories under {out}/ ({time.perf_counter() - started:.1f} s)")
+    print(f"run directories under {out}/, paper tables in {out / 'tables.md'}, reports in {out / 'index.html'} "
+          f"({time.perf_counter() - started:.1f} s)")
     return 0
+
+
+def _write_demo_tables(out: Path, runs) -> None:
+    """``tables.md`` (the paper layouts of the demo's runs) and ``index.html`` linking each run's report."""
+    import html
+
+    from .atomic import atomic_write
+    from .tables import build_table, render_table
+
+    parts = []
+    for layout in ("planning", "navsim", "efficiency"):
+        try:
+            parts.append(f"## {layout}\n\n" + render_table(build_table(runs, layout), "md"))
+        except (KeyError, ValueError) as exc:
+            parts.append(f"## {layout}\n\nnot available: {exc}\n")
+    atomic_write(out / "tables.md", "\n".join(parts))
+    links = "".join(f'<li><a href="{html.escape(m)}/report.html">{html.escape(m)}</a></li>'
+                    for m in [*(label for label, _ in runs), "ground_truth_video"])
+    atomic_write(out / "index.html", "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+                 "<title>vatools demo</title></head><body><h1>vatools demo</h1>"
+                 f"<p><a href=\"tables.md\">paper tables</a></p><ul>{links}</ul></body></html>\n")
 
 
 def _video_for(directory: Path, token: str):
@@ -297,48 +397,28 @@ def cmd_weights(args) -> int:
     return 0
 
 
-def _images_or_stats(path, extractor, *, clips: bool):
-    """GaussianStats of a folder of images (or of clips: videos / frame folders) or of a saved .npz."""
-    from .metrics.frechet import GaussianStats
-    from .schema import load_frame
-    from .video import IMAGE_SUFFIXES, load_clip
-
-    path = Path(path)
-    if path.suffix == ".npz":
-        return GaussianStats.load(path)
-    if not path.is_dir():
-        raise FileNotFoundError(f"{path}: expected a folder or a .npz statistics file")
-    stats = GaussianStats(protocol={"name": extractor.protocol, "weights_sha256": extractor.weights_sha256})
-    if clips:
-        items = sorted(p for p in path.iterdir() if p.is_dir() or p.suffix.lower() in (".mp4", ".avi", ".mov"))
-        for item in items:
-            stats.update(extractor(np.stack(load_clip(item))[None]))
-    else:
-        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        for i in range(0, len(files), 32):
-            stats.update(extractor(np.stack([load_frame(f) for f in files[i:i + 32]])))
-    if stats.n == 0:
-        raise ValueError(f"{path}: no {'clips' if clips else 'images'} found")
-    return stats
-
-
 def cmd_frechet(args) -> int:
     import warnings
 
     from .features import fid_inception, i3d_tfhub
     from .metrics.frechet import frechet_distance
 
+    from .distributed import folder_stats, init_from_env
+
+    rank, world = init_from_env()   # under torchrun: each rank extracts a shard
     clips = args.command == "fvd"
     extractor = (i3d_tfhub if clips else fid_inception)(protocol=args.protocol, device=args.device)
-    real = _images_or_stats(args.real, extractor, clips=clips)
-    fake = _images_or_stats(args.fake, extractor, clips=clips)
+    real = folder_stats(args.real, extractor, clips=clips, rank=rank, world=world)
+    fake = folder_stats(args.fake, extractor, clips=clips, rank=rank, world=world)
+    if rank != 0:
+        return 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         value = frechet_distance(real, fake)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     print(f"{args.command.upper()} {value:.4f} (protocol {args.protocol}, weights sha256 {extractor.weights_sha256[:12]}…, "
-          f"n = {real.n} / {fake.n})")
+          f"n = {real.n} / {fake.n}" + (f", {world} ranks" if world > 1 else "") + ")")
     return 0
 
 
@@ -424,8 +504,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto", help="feature extraction device (auto: cuda if available)")
     _add_planning_arg(p)
     _add_pdms_arg(p)
-    p.add_argument("--out", default=None, help="run directory to write")
-    p.add_argument("--overwrite", action="store_true", help="replace a finished run in --out")
+    p.add_argument("--metrics", default=None,
+                   help=f"comma-separated metric families to score (default all that apply): {', '.join(METRIC_FAMILIES)}")
+    _add_scale_args(p)
+    p.add_argument("--out", default=None, help="run directory to write (an unfinished one is resumed)")
+    p.add_argument("--overwrite", action="store_true", help="replace a finished (or unfinished) run in --out")
     _add_dataset_args(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -446,10 +529,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_planning_arg(p)
     p.add_argument("--allow-missing", action="store_true", help="score the predicted tokens, report the others")
     _add_pdms_arg(p)
+    _add_scale_args(p)
     p.add_argument("--out", default=None)
     p.add_argument("--overwrite", action="store_true")
     _add_dataset_args(p)
     p.set_defaults(func=cmd_score)
+
+    p = sub.add_parser("table", help="paper-layout tables of run directories (RUN_DIR or RUN_DIR=label)")
+    p.add_argument("runs", nargs="+")
+    p.add_argument("--layout", default="planning", choices=("planning", "navsim", "video", "consistency",
+                                                            "efficiency"))
+    p.add_argument("--format", default="md", choices=("md", "latex", "csv"))
+    p.add_argument("--out", default=None, help="also write the table to this file")
+    p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("plot", help="plots of a run: horizon curves, or a sample's BEV plot and video strip")
+    p.add_argument("run")
+    p.add_argument("--token", default=None, help="the sample to draw (default: the horizon curves)")
+    p.add_argument("--out", default=None, help="folder for the PNGs (default RUN/plots)")
+    p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("pdms-aggregate", help="re-aggregate a NAVSIM v1 PDMS CSV and check its average row")
     p.add_argument("csv")

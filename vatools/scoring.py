@@ -79,18 +79,47 @@ def planning_conventions(preset: str, loader=None):
     return conv
 
 
-def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
-                  conventions=None, extra_conventions=()) -> tuple[dict, list[dict], dict]:
-    """Metric records, per-sample rows and the protocol record of the open-loop planning metrics."""
-    from vatools.metrics.planning import PlanningConventions, open_loop_metrics
+def planning_shard(samples: Sequence[Sample], predictions: Mapping[str, Prediction], conventions: Sequence) -> dict:
+    """One shard of open-loop planning: each convention's accumulator state and the per-sample rows."""
+    from vatools.metrics.planning import OpenLoopAccumulator
 
-    conv = conventions if conventions is not None else PlanningConventions.preset("vatools")
+    conv = conventions[0]
     T = conv.num_steps
     pred, gt, valid = _stack(samples, predictions, T)
     agents = agents_arrays(samples, T)
-    result = open_loop_metrics(pred[..., :2], gt[..., :2], valid, agents, conventions=conv,
-                               pred_yaw=pred[..., 2], gt_yaw=gt[..., 2])
-    summary, per = result.summary, result.per_sample
+    states, per = [], None
+    for c in conventions:
+        acc = OpenLoopAccumulator(c)
+        p = acc.update(pred[..., :2], gt[..., :2], valid, agents, pred_yaw=pred[..., 2], gt_yaw=gt[..., 2])
+        per = p if per is None else per
+        states.append(acc.state_dict())
+    rows = []
+    for i, s in enumerate(samples):
+        row = {"token": s.token, "scene": s.scene, "command": s.command,
+               "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i].sum()), "used": bool(per["used"][i])}
+        for k in range(T):
+            t = f"{(k + 1) * conv.dt_s:g}s"
+            row[f"l2_{t}"] = float(per["l2"][i, k])
+            row[f"collision_{t}"] = bool(per["box_collision"][i, k])
+            row[f"gt_collision_{t}"] = bool(per["gt_box_collision"][i, k])
+        row["collision_any"] = bool(per["box_collision"][i].any())
+        rows.append(row)
+    return {"states": states, "rows": rows, "yaw_source": per["yaw_source"]}
+
+
+def planning_records(shards: Sequence[dict], conventions: Sequence) -> tuple[dict, dict]:
+    """Merge planning shards (in any grouping: the sums are exact) into metric records and the protocol record."""
+    from vatools.metrics.planning import OpenLoopAccumulator
+
+    accs = []
+    for j, c in enumerate(conventions):
+        acc = OpenLoopAccumulator(c)
+        for shard in shards:
+            part = OpenLoopAccumulator(c)
+            part.load_state_dict(shard["states"][j])
+            acc.merge(part)
+        accs.append(acc)
+    conv, summary = conventions[0], accs[0].compute()
     metrics = {}
     for key, value in summary.items():
         if not isinstance(value, float):
@@ -98,39 +127,37 @@ def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Predictio
         is_l2 = key.startswith("l2")
         # a mean over the horizons counts the samples of its longest horizon
         count_key = f"{key[:-len('_avg')]}_{max(conv.horizons_s):g}s" if key.endswith("_avg") else key
-        n = summary["n"][count_key]
-        metrics[key] = metric_entry(value, unit="m" if is_l2 else "fraction", higher_is_better=False, n=n,
-                                    protocol=conv.name)
+        metrics[key] = metric_entry(value, unit="m" if is_l2 else "fraction", higher_is_better=False,
+                                    n=summary["n"][count_key], protocol=conv.name)
     for name, value in summary["reported"].items():
         metrics[name] = metric_entry(value, unit="m" if name.startswith("L2") else "fraction",
                                      higher_is_better=False, n=summary["num_used"], protocol=conv.name)
     protocol = {"name": conv.name, "version": conv.version, "conventions": conv.to_dict(),
                 "num_samples": summary["num_samples"], "num_used": summary["num_used"],
-                "num_gt_collisions": summary["num_gt_collisions"], "yaw_source": per["yaw_source"],
-                "reported_as": summary["reported_as"]}
+                "num_gt_collisions": summary["num_gt_collisions"],
+                "yaw_source": shards[0]["yaw_source"] if shards else None, "reported_as": summary["reported_as"]}
     extra = []
-    for other in extra_conventions:
-        r = open_loop_metrics(pred[..., :2], gt[..., :2], valid, agents, conventions=other,
-                              pred_yaw=pred[..., 2], gt_yaw=gt[..., 2]).summary
+    for other, acc in zip(conventions[1:], accs[1:]):
+        r = acc.compute()
         for name, value in r["reported"].items():
             metrics[f"{other.name}/{name}"] = metric_entry(value, unit="m" if name.startswith("L2") else "fraction",
                                                            higher_is_better=False, n=r["num_used"], protocol=other.name)
         extra.append({"name": other.name, "version": other.version, "conventions": other.to_dict()})
     if extra:
         protocol["also"] = extra
-    dt = conv.dt_s
-    rows = []
-    for i, s in enumerate(samples):
-        row = {"token": s.token, "scene": s.scene, "command": s.command,
-               "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i].sum()), "used": bool(per["used"][i])}
-        for k in range(T):
-            t = f"{(k + 1) * dt:g}s"
-            row[f"l2_{t}"] = float(per["l2"][i, k])
-            row[f"collision_{t}"] = bool(per["box_collision"][i, k])
-            row[f"gt_collision_{t}"] = bool(per["gt_box_collision"][i, k])
-        row["collision_any"] = bool(per["box_collision"][i].any())
-        rows.append(row)
-    return metrics, rows, protocol
+    return metrics, protocol
+
+
+def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
+                  conventions=None, extra_conventions=()) -> tuple[dict, list[dict], dict]:
+    """Metric records, per-sample rows and the protocol record of the open-loop planning metrics."""
+    from vatools.metrics.planning import PlanningConventions
+
+    conv = conventions if conventions is not None else PlanningConventions.preset("vatools")
+    convs = [conv, *extra_conventions]
+    shard = planning_shard(samples, predictions, convs)
+    metrics, protocol = planning_records([shard], convs)
+    return metrics, shard["rows"], protocol
 
 
 def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, backend="opencv",
@@ -228,20 +255,18 @@ def score_video_quality(samples: Sequence[Sample], predictions: Mapping[str, Pre
     return metrics, {}, skipped
 
 
-def score_pdms(loader, samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
-               protocol: str = "navsim_v1.1") -> tuple[dict, dict, dict, list]:
-    """NAVSIM PDMS of the predicted trajectories on the samples the dataset has PDMS scenes for.
+def pdms_shard(loader, samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
+               protocol: str = "navsim_v1.1") -> dict:
+    """One shard of PDMS: per-scene results of the samples the dataset has PDMS scenes for.
 
     The dataset supplies scenes through ``loader.pdm_scene(token)`` (None for a sample that has none, e.g.
     less than 5 s of future). Plans must be 8 poses at 0.5 s; predictions with another shape are an error.
-    Returns metric records (``pdms`` and its sub-scores), per-sample values, ``skipped`` reasons and the
-    :class:`~vatools.metrics.pdms.PDMSResult` list (for NAVSIM's CSV).
     """
     from vatools.metrics import pdms
 
     if not hasattr(loader, "pdm_scene"):
-        return {}, {}, {"pdms": f"dataset {getattr(loader, 'name', loader)!r} provides no PDMS scenes "
-                                "(map polygons, route and GT objects)"}, []
+        return {"skipped": f"dataset {getattr(loader, 'name', loader)!r} provides no PDMS scenes "
+                           "(map polygons, route and GT objects)"}
     scenes, plans, not_eligible = [], [], []
     for s in samples:
         scene = loader.pdm_scene(s.token)
@@ -250,22 +275,34 @@ def score_pdms(loader, samples: Sequence[Sample], predictions: Mapping[str, Pred
             continue
         p = predictions[s.token]
         if p.trajectory is None:
-            return {}, {}, {"pdms": "the model returned no trajectory"}, []
+            return {"skipped": "the model returned no trajectory"}
         if abs(p.dt_s - pdms.AGENT_FRAME_DT_S) > 1e-9 or len(p.trajectory) < 8:
             raise PredictionsFileError(f"PDMS needs 8 poses at 0.5 s, got {len(p.trajectory)} at {p.dt_s} s",
                                        token=s.token, column="trajectory")
         scenes.append(scene)
         plans.append(p.trajectory[:8])
-    if not scenes:
-        return {}, {}, {"pdms": "no sample has a PDMS scene (NAVSIM scenes need 5 s of future)"}, []
     results = []
     chunk = 256
     for i in _progress(range(0, len(scenes), chunk), desc="pdms", unit="chunk"):
         results += pdms.score_scenes(scenes[i:i + chunk], plans[i:i + chunk], protocol=protocol)
+    return {"results": results, "not_eligible": not_eligible}
+
+
+def pdms_records(shards: Sequence[dict], *, protocol: str = "navsim_v1.1") -> tuple[dict, dict, dict, list]:
+    """Merge PDMS shards (in dataset order): metric records (``pdms`` and its sub-scores), per-sample values,
+    ``skipped`` reasons and the :class:`~vatools.metrics.pdms.PDMSResult` list (for NAVSIM's CSV)."""
+    from vatools.metrics import pdms
+
+    for shard in shards:
+        if "skipped" in shard:
+            return {}, {}, {"pdms": shard["skipped"]}, []
+    results = [r for shard in shards for r in shard["results"]]
+    not_eligible = sum(len(shard["not_eligible"]) for shard in shards)
+    if not results:
+        return {}, {}, {"pdms": "no sample has a PDMS scene (NAVSIM scenes need 5 s of future)"}, []
     agg = pdms.aggregate(results)
-    extra = {"not_eligible": len(not_eligible)}
     metrics = {"pdms": metric_entry(agg["metrics"]["score"], unit=None, higher_is_better=True, n=agg["n_scored"],
-                                    protocol=protocol, **extra)}
+                                    protocol=protocol, not_eligible=not_eligible)}
     for name in pdms.RESULT_COLUMNS[:-1]:
         metrics[f"pdms/{name}"] = metric_entry(agg["metrics"][name], unit=None, higher_is_better=True,
                                                n=agg["n_scored"], protocol=protocol)
@@ -274,3 +311,9 @@ def score_pdms(loader, samples: Sequence[Sample], predictions: Mapping[str, Pred
                      "pdms_collision_type": r.collision_type, "pdms_comfort_failed": ",".join(r.comfort_failed)}
            for r in results}
     return metrics, per, {}, results
+
+
+def score_pdms(loader, samples: Sequence[Sample], predictions: Mapping[str, Prediction], *,
+               protocol: str = "navsim_v1.1") -> tuple[dict, dict, dict, list]:
+    """PDMS of the predicted trajectories in one process: :func:`pdms_shard` then :func:`pdms_records`."""
+    return pdms_records([pdms_shard(loader, samples, predictions, protocol=protocol)], protocol=protocol)

@@ -1,0 +1,269 @@
+"""The runner at scale and its outputs: executors (serial, local pool, Ray), resume after an interruption,
+paper tables, plots, the HTML report, the summary schema, and torch.distributed feature statistics."""
+
+from __future__ import annotations
+
+import json
+import re
+from html.parser import HTMLParser
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from vatools.registry import models
+from vatools.results import read_run
+from vatools.runner import evaluate, score
+from vatools.synthetic.loader import SyntheticLoader
+
+SYN = {"scenes": 6, "seed": 3}
+
+
+def _comparable(result):
+    """The parts of a run that must not depend on how it was computed."""
+    return result.summary["metrics"], result.per_sample
+
+
+@pytest.fixture(scope="module")
+def serial_run(synthetic_samples):
+    return evaluate("constant_velocity", "synthetic", dataset_options=SYN, consistency=False)
+
+
+def test_local_pool_gives_identical_numbers(serial_run):
+    pooled = evaluate("constant_velocity", "synthetic", dataset_options=SYN, consistency=False, executor="local",
+                      workers=2)
+    assert "pdms" in serial_run.summary["metrics"]
+    assert _comparable(pooled) == _comparable(serial_run)      # exact: the shard sums are exact
+
+
+def test_ray_two_worker_cluster_gives_identical_numbers(serial_run):
+    pytest.importorskip("ray", reason="ray (the optional ray extra) is not installed")
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        on_ray = evaluate("constant_velocity", "synthetic", dataset_options=SYN, consistency=False, executor="ray")
+    finally:
+        ray.shutdown()
+    assert _comparable(on_ray) == _comparable(serial_run)
+
+
+def test_sharding_does_not_change_planning_sums(synthetic_samples):
+    from vatools.metrics.planning import PlanningConventions
+    from vatools.scoring import planning_records, planning_shard
+
+    preds = {p.token: p for p in models.get("constant_velocity")().predict(synthetic_samples)}
+    conv = [PlanningConventions.preset("vatools")]
+    whole, _ = planning_records([planning_shard(synthetic_samples, preds, conv)], conv)
+    # uneven shards merged in reverse order: a float running sum would differ in the last bits
+    cuts = [0, 5, 17, 40, len(synthetic_samples)]
+    parts = [planning_shard(synthetic_samples[a:b], preds, conv) for a, b in zip(cuts, cuts[1:])][::-1]
+    merged, _ = planning_records(parts, conv)
+    assert merged == whole
+
+
+class FlakyModel:
+    """Constant velocity that dies on its third batch the first time it runs (a killed job)."""
+
+    name = "flaky_cv"
+    modes = ("trajectory",)
+    calls = 0
+    fail = True
+
+    def predict(self, samples, mode="trajectory"):
+        FlakyModel.calls += 1
+        if FlakyModel.fail and FlakyModel.calls == 3:
+            raise KeyboardInterrupt("killed")
+        return models.get("constant_velocity")().predict(samples, mode=mode)
+
+
+def test_kill_and_resume_gives_the_uninterrupted_summary(tmp_path):
+    models.register("flaky_cv", FlakyModel)
+    try:
+        out = tmp_path / "run"
+        with pytest.raises(KeyboardInterrupt):
+            evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=16, consistency=False)
+        assert not (out / "summary.json").exists() and len(list((out / ".partial").glob("*.parquet"))) == 2
+        # another configuration must not reuse the shards
+        with pytest.raises(FileExistsError, match="another configuration"):
+            evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=8, consistency=False)
+        FlakyModel.fail = False
+        resumed = evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=16, consistency=False)
+        assert resumed.summary["timing"]["resumed_batches"] == 2 and not (out / ".partial").exists()
+        fresh = evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=tmp_path / "fresh", batch_size=16,
+                         consistency=False)
+        assert _comparable(read_run(out)) == _comparable(read_run(tmp_path / "fresh"))
+        assert _comparable(resumed) == _comparable(fresh)
+        with pytest.raises(FileExistsError, match="finished run"):
+            evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=16, consistency=False)
+    finally:
+        models.unregister("flaky_cv")
+        FlakyModel.fail, FlakyModel.calls = True, 0
+
+
+def test_score_uses_the_same_path(tmp_path, serial_run):
+    from vatools.io import write_predictions
+
+    preds = models.get("constant_velocity")().predict(list(SyntheticLoader(**SYN)))
+    path = write_predictions(tmp_path / "p.parquet", preds)
+    scored = score(path, "synthetic", dataset_options=SYN, executor="local", workers=2)
+    assert scored.summary["metrics"] == serial_run.summary["metrics"]
+
+
+# ------------------------------------------------------------------------------------------ outputs
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    for model in ("constant_velocity", "ground_truth"):
+        evaluate(model, "synthetic", dataset_options=SYN, out=root / model, consistency=False)
+    return root
+
+
+def test_summary_validates_against_its_schema(two_runs):
+    jsonschema = pytest.importorskip("jsonschema", reason="jsonschema (test extra) is not installed")
+    schema = json.loads(resources.files("vatools").joinpath("schemas", "summary.schema.json").read_text())
+    for model in ("constant_velocity", "ground_truth"):
+        jsonschema.validate(json.loads((two_runs / model / "summary.json").read_text()), schema)
+    broken = json.loads((two_runs / "ground_truth" / "summary.json").read_text())
+    broken["metrics"]["L2@1s"].pop("protocol")
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(broken, schema)
+
+
+def test_markdown_table_marks_the_best_and_names_the_protocol(two_runs, capsys):
+    from vatools.cli import main
+
+    assert main(["table", str(two_runs / "constant_velocity"), f"{two_runs / 'ground_truth'}=GT",
+                 "--layout", "planning"]) == 0
+    text = capsys.readouterr().out
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    assert lines[0].split("|")[1].strip() == "Method" and lines[-1].split("|")[1].strip() == "GT"
+    gt_cells, cv_cells = lines[-1].split("|")[2:-1], lines[1].split("|")[2:-1]
+    assert all(c.strip().startswith("**") for c in gt_cells)      # GT is best (or tied) in every column
+    assert not any("**" in c for c in cv_cells[:4])              # constant velocity's L2 is never the best
+    assert "protocol vatools" in text
+    main(["table", str(two_runs / "constant_velocity"), str(two_runs / "ground_truth"), "--layout", "navsim"])
+    assert "PDMS" in capsys.readouterr().out
+
+
+def test_latex_table_is_structurally_sound(two_runs, capsys):
+    from vatools.cli import main
+
+    main(["table", str(two_runs / "constant_velocity"), str(two_runs / "ground_truth"), "--layout", "planning",
+          "--format", "latex"])
+    tex = capsys.readouterr().out
+    for env in ("table", "tabular"):
+        assert tex.count(rf"\begin{{{env}}}") == tex.count(rf"\end{{{env}}}") == 1
+    spec = re.search(r"\\begin\{tabular\}\{([lrc]+)\}", tex).group(1)
+    body = tex.split(r"\midrule")[1].split(r"\bottomrule")[0].strip().splitlines()
+    header = tex.split(r"\toprule")[1].split(r"\midrule")[0].strip()
+    for row in [header, *body]:
+        assert row.endswith(r"\\") and row.count("&") == len(spec) - 1
+    assert tex.count("{") == tex.count("}")
+
+
+def test_tables_refuse_mixed_protocols(tmp_path, two_runs):
+    from vatools.tables import build_table
+
+    other = evaluate("constant_velocity", "synthetic", dataset_options=SYN, planning="stp3_legacy", consistency=False)
+    mine = read_run(two_runs / "constant_velocity").summary
+    with pytest.raises(ValueError, match="mixes protocols"):
+        build_table([("a", mine), ("b", other.summary)], "planning")
+
+
+def test_csv_and_efficiency_layouts(two_runs):
+    from vatools.tables import build_table, render_table
+
+    runs = [(m, read_run(two_runs / m).summary) for m in ("constant_velocity", "ground_truth")]
+    csv_text = render_table(build_table(runs, "planning"), "csv")
+    assert csv_text.splitlines()[0].startswith("Method,L2 1s") and len(csv_text.splitlines()) == 3
+    eff = build_table(runs, "efficiency")
+    assert eff.rows[0][2] == pytest.approx(1.0) and eff.rows[0][1] > 0
+
+
+class _Links(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.refs, self.tags = [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        a = dict(attrs)
+        if tag in ("a", "img"):
+            self.refs.append(a.get("href") or a.get("src"))
+
+
+def test_report_html_links_tables_and_plots(two_runs):
+    run = two_runs / "constant_velocity"
+    page = (run / "report.html").read_text()
+    parser = _Links()
+    parser.feed(page)
+    assert page.startswith("<!DOCTYPE html>") and parser.tags.count("img") >= 3 and "table" in parser.tags
+    for ref in parser.refs:
+        assert (run / ref).is_file(), ref
+    assert "tables/planning.md" in parser.refs and "plots/horizon.png" in parser.refs
+    assert any(r.startswith("plots/bev_") for r in parser.refs)
+
+
+def test_cli_plot_draws_a_sample(two_runs):
+    from vatools.cli import main
+
+    run = read_run(two_runs / "ground_truth")
+    token = run.per_sample[3]["token"]
+    assert main(["plot", str(two_runs / "ground_truth"), "--token", token]) == 0
+    png = two_runs / "ground_truth" / "plots" / f"bev_{token}.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ------------------------------------------------------------------------------------------ torch.distributed
+def _rank_main(rank, world, port, folder, out):
+    import os
+
+    import torch
+
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    from vatools.distributed import folder_stats, init_from_env
+
+    r, w = init_from_env("gloo")
+    stats = folder_stats(folder, _TinyExtractor(), clips=False, rank=r, world=w, batch_size=3)
+    if r == 0:
+        np.savez(out, n=stats.n, mean=stats.mean, m2=stats.m2)
+    torch.distributed.destroy_process_group()
+
+
+class _TinyExtractor:
+    """A fixed random projection of pooled pixels (the distributed logic does not depend on the network)."""
+
+    protocol = "test"
+    weights_sha256 = "0" * 64
+
+    def __call__(self, images):
+        x = np.asarray(images, np.float64)[:, ::8, ::8].reshape(len(images), -1) / 255.0
+        w = np.random.default_rng(0).normal(size=(x.shape[1], 16))
+        return np.tanh(x @ w)
+
+
+def test_gloo_two_process_statistics_equal_one_process(tmp_path):
+    import socket
+
+    import cv2
+    import torch.multiprocessing as tmp
+
+    from vatools.distributed import folder_stats
+
+    rng = np.random.default_rng(1)
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in range(11):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), rng.integers(0, 256, (32, 48, 3), dtype=np.uint8))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "rank0.npz"
+    tmp.spawn(_rank_main, args=(2, port, str(folder), str(out)), nprocs=2, join=True)
+    single = folder_stats(folder, _TinyExtractor(), clips=False)
+    got = np.load(out)
+    assert int(got["n"]) == single.n == 11
+    # same features, merged in another order: equal to float64 rounding
+    np.testing.assert_allclose(got["mean"], single.mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got["m2"], single.m2, rtol=0, atol=1e-11)
