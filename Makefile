@@ -27,7 +27,7 @@ $(VENV)/.demo-ready: pyproject.toml $(VENV)/.torch-ready
 	touch $@
 
 $(VENV)/.test-ready: pyproject.toml $(VENV)/.torch-ready
-	$(PIP) install -e ".[torch,plot,test]"
+	$(PIP) install -e ".[torch,plot,test,wan]"
 	touch $@
 
 $(WHEELS)/.ready:

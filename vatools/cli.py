@@ -219,6 +219,29 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    if args.model != "universe":
+        raise SystemExit(f"vatools train: unknown model {args.model!r}; trainable: universe")
+    from .plugins.universe.train import train
+    from .registry import open_dataset
+
+    options = {"scenes": args.scenes, "seed": args.seed} if args.data == "synthetic" and args.scenes else {}
+    if args.data == "synthetic":
+        options.setdefault("seed", args.seed)
+        loader = open_dataset("synthetic", split=args.split, **options)
+    else:
+        loader = open_dataset("folder", root=args.data, split=args.split)
+    samples = list(loader)
+    overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
+                                   ("accum", args.accum)) if v is not None}
+    started = time.perf_counter()
+    record = train(args.config, samples, args.out, resume=args.resume, **overrides)
+    print(f"trained UNIVERSE {args.config!r} on {len(samples)} {args.split} samples in "
+          f"{time.perf_counter() - started:.0f} s: {Path(args.out) / record['checkpoint']} "
+          f"(sha256 {record['sha256'][:12]}…, final loss {record['final_loss']:.4f})")
+    return 0
+
+
 def cmd_pdms_aggregate(args) -> int:
     import json
 
@@ -274,6 +297,7 @@ def cmd_demo(args) -> int:
     sim2, origin = ref.metrics["consistency_sim2"], ref.metrics["consistency_origin"]
     print(f"video-action consistency, GT reference (VO {sim2['backend']} on {sim2['n']} test clips): "
           f"Sim(2) {sim2['value']:.3f} m, origin-anchored {origin['value']:.3f} m")
+    _demo_universe(out, args, ref)
     from .demo_video import video_quality_check
     from .weights import WeightsError
 
@@ -291,6 +315,33 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _demo_universe(out: Path, args, gt_video) -> None:
+    """The shipped UNIVERSE checkpoint against constant velocity on the test split (it trained on train)."""
+    from .runner import evaluate
+    from .tables import build_table, render_table, run_label
+
+    runs = []
+    try:
+        for model, mode in (("constant_velocity", "trajectory"), ("universe", "trajectory"), ("universe", "joint")):
+            r = evaluate(model, "synthetic", split="test", mode=mode, out=out / f"{model}_{mode}_test",
+                         dataset_options={"scenes": args.scenes, "seed": args.seed}, video_quality=False,
+                         consistency_max_samples=args.consistency_samples, overwrite=True)
+            runs.append((run_label(r.summary), r.summary))
+    except ImportError as exc:
+        print(f"UNIVERSE skipped: {exc}")
+        return
+    print(f"UNIVERSE (demo checkpoint, trained on the train split) on the {runs[0][1]['dataset']['num_samples']} "
+          "test samples:")
+    text = render_table(build_table(runs[:2], "planning"), "md")
+    consistency = render_table(build_table([("GT video (reference)", gt_video.summary), runs[2]], "consistency"),
+                               "md")
+    efficiency = render_table(build_table(runs[1:], "efficiency"), "md")
+    print(text + consistency + efficiency, end="")
+    from .atomic import atomic_write
+    atomic_write(out / "universe_tables.md", "## planning (test split)\n\n" + text + "\n## consistency\n\n" +
+                 consistency + "\n## efficiency\n\n" + efficiency)
+
+
 def _write_demo_tables(out: Path, runs) -> None:
     """``tables.md`` (the paper layouts of the demo's runs) and ``index.html`` linking each run's report."""
     import html
@@ -306,7 +357,8 @@ def _write_demo_tables(out: Path, runs) -> None:
             parts.append(f"## {layout}\n\nnot available: {exc}\n")
     atomic_write(out / "tables.md", "\n".join(parts))
     links = "".join(f'<li><a href="{html.escape(m)}/report.html">{html.escape(m)}</a></li>'
-                    for m in [*(label for label, _ in runs), "ground_truth_video"])
+                    for m in [*(label for label, _ in runs), "ground_truth_video", "constant_velocity_trajectory_test",
+                              "universe_trajectory_test", "universe_joint_test"])
     atomic_write(out / "index.html", "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
                  "<title>vatools demo</title></head><body><h1>vatools demo</h1>"
                  f"<p><a href=\"tables.md\">paper tables</a></p><ul>{links}</ul></body></html>\n")
@@ -548,6 +600,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--token", default=None, help="the sample to draw (default: the horizon curves)")
     p.add_argument("--out", default=None, help="folder for the PNGs (default RUN/plots)")
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("train", help="train a model plugin (universe) with flow matching")
+    p.add_argument("model", choices=("universe",))
+    p.add_argument("--config", default="demo", help="preset: demo, tiny-test, tiny-balanced, wan22-5b")
+    p.add_argument("--data", default="synthetic", help="'synthetic' or a vatools folder dataset")
+    p.add_argument("--split", default="train")
+    p.add_argument("--scenes", type=int, default=None, help="synthetic benchmark: number of scenes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--accum", type=int, default=None, help="gradient accumulation steps")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    p.add_argument("--out", default="universe-train", help="output folder (checkpoint, record, training state)")
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("pdms-aggregate", help="re-aggregate a NAVSIM v1 PDMS CSV and check its average row")
     p.add_argument("csv")

@@ -169,8 +169,16 @@ def score_sharded(loader, samples: Sequence[Sample], predictions: Mapping[str, P
     """
     from .executors import get_executor, split_evenly
 
-    if any(predictions[s.token].trajectory is None for s in samples):
-        raise PredictionsFileError("planning needs a trajectory for every sample (the model returned videos only)")
+    missing = [s.token for s in samples if predictions[s.token].trajectory is None]
+    if missing and len(missing) < len(samples):
+        raise PredictionsFileError("some predictions have a trajectory and others not", token=missing[0],
+                                   column="trajectory")
+    if missing:  # a video-only run: no planning or PDMS, only the per-token rows
+        c = conventions[0]
+        protocol = {"name": c.name, "version": c.version, "conventions": c.to_dict(), "num_samples": len(samples),
+                    "num_used": 0, "skipped": "the model returned no trajectories (video mode)"}
+        skipped = ({}, {}, {"pdms": "the model returned no trajectories (video mode)"}, [])
+        return {}, [{"token": s.token, "scene": s.scene} for s in samples], protocol, (skipped if pdms else None)
     ex = get_executor(executor, workers=workers, address=address)
     try:
         if ex.name == "serial":

@@ -1,0 +1,75 @@
+"""The reference UNIVERSE model as a vatools plugin (registered as model ``universe``).
+
+One diffusion transformer co-trains future video latents and ego-trajectory tokens with flow matching under
+the Modality-Decoupling Visibility Mask, so trajectory-only inference drops the video branch and still gives
+the joint rollout's trajectory. It uses only vatools' public plugin API (``vatools.schema``), as any
+third-party model would. See :mod:`.config` (token layout, presets), :mod:`.dit` (the network),
+:mod:`.model` (loss and sampler), :mod:`.train` (``vatools train universe``).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from vatools.schema import Prediction, Sample
+
+from .config import PRESETS, UniverseConfig
+from .model import MODES, Universe
+
+__all__ = ["UniverseConfig", "UniverseModel", "Universe", "PRESETS"]
+
+
+class UniverseModel:
+    """``UniverseModel(config)`` builds a randomly initialised model of a config (architecture checks);
+    ``UniverseModel(checkpoint=PATH)`` loads trained weights; with neither, the demo checkpoint shipped with
+    vatools is loaded (its sha256 is checked). ``predict(samples, mode, steps, seed)`` follows the plugin
+    protocol; the same seed gives the same predictions in any process and any batching."""
+
+    name = "universe"
+    modes = MODES
+
+    def __init__(self, config: UniverseConfig | str | None = None, *, checkpoint=None, steps: int | None = None,
+                 seed: int = 0, batch_size: int = 32, **overrides):
+        from .checkpoint import demo_checkpoint, load_checkpoint
+
+        self.checkpoint_sha256 = None
+        if checkpoint is None and config is None:
+            path, record = demo_checkpoint()
+            self.model, self.info = load_checkpoint(path, sha256=record["sha256"])
+            self.checkpoint, self.checkpoint_sha256 = str(path), record["sha256"]
+        elif checkpoint is not None:
+            if config is not None:
+                raise ValueError("pass a config or a checkpoint (which holds its config), not both")
+            self.model, self.info = load_checkpoint(checkpoint)
+            self.checkpoint = str(checkpoint)
+        else:
+            cfg = UniverseConfig.preset(config, **overrides) if isinstance(config, str) else config
+            self.model, self.info, self.checkpoint = Universe(cfg).eval(), {}, None
+        self.steps, self.seed, self.batch_size = steps, seed, batch_size
+
+    @property
+    def config(self) -> UniverseConfig:
+        return self.model.cfg
+
+    def predict(self, samples: Sequence[Sample], mode: str = "trajectory", steps: int | None = None,
+                seed: int | None = None) -> list[Prediction]:
+        if mode not in MODES:
+            raise ValueError(f"model 'universe' has no mode {mode!r}; it supports {MODES}")
+        steps = steps or self.steps or self.config.steps
+        seed = self.seed if seed is None else seed
+        out = []
+        for i in range(0, len(samples), self.batch_size):
+            batch = list(samples[i:i + self.batch_size])
+            cond = self.model.condition(batch)
+            ys = self.model.sample(cond, mode=mode, steps=steps, seed=seed)
+            traj = self.model.waypoints(cond, ys["A"]) if "A" in ys else None
+            video = None
+            if "V" in ys:
+                cams = [s.camera for s in batch]
+                size = (cams[0].width, cams[0].height) if cams[0] is not None else self.config.image_hw[::-1]
+                video = self.model.frames(ys["V"], size)
+            for j, s in enumerate(batch):
+                out.append(Prediction(token=s.token, trajectory=None if traj is None else traj[j],
+                                      dt_s=cond.dt_s, video=None if video is None else video[j], mode=mode,
+                                      meta={"steps": steps, "seed": seed}))
+        return out

@@ -1,0 +1,49 @@
+"""Flow matching in the paper's convention, and the boundary to Wan's.
+
+Paper: ``p`` is the data fraction, ``Y_p = (1 - p) eps + p Y0``, the network predicts ``v = Y0 - eps`` and
+an Euler step is ``Y <- Y + (p_next - p) v``; blocks are conditioned on ``t = 1000 (1 - p)``.
+Wan / DiffSynth: ``sigma = 1 - p``, ``x = (1 - sigma) x0 + sigma eps`` and the target is ``eps - x0``, so a
+Wan-pretrained backbone predicts ``u = -v`` at ``t = 1000 sigma``: :func:`from_wan_velocity` converts.
+Time grid: DiffSynth's shifted sigmas ``shift s / (1 + (shift - 1) s)`` on ``s = linspace(1, 0, K + 1)``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def noisy(y0: torch.Tensor, eps: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    p = p.reshape(-1, *([1] * (y0.dim() - 1)))
+    return (1 - p) * eps + p * y0
+
+
+def target(y0: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+    return y0 - eps
+
+
+def wan_timestep(p: torch.Tensor) -> torch.Tensor:
+    return 1000.0 * (1.0 - p)
+
+
+def from_wan_velocity(u: torch.Tensor) -> torch.Tensor:
+    """Wan's prediction ``eps - x0`` as the paper's ``v = Y0 - eps``."""
+    return -u
+
+
+def shifted_sigma(s: torch.Tensor, shift: float) -> torch.Tensor:
+    return shift * s / (1 + (shift - 1) * s)
+
+
+def p_grid(steps: int, shift: float) -> torch.Tensor:
+    """``steps + 1`` flow times from 0 (noise) to 1 (data)."""
+    s = torch.linspace(1.0, 0.0, steps + 1, dtype=torch.float64)
+    return (1.0 - shifted_sigma(s, shift)).float()
+
+
+def sample_p(n: int, shift: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Training flow times: uniform on the shifted grid (more mass at high noise, as the release)."""
+    return 1.0 - shifted_sigma(torch.rand(n, generator=generator), shift)
+
+
+def euler_step(y: torch.Tensor, v: torch.Tensor, p: float, p_next: float) -> torch.Tensor:
+    return y + (p_next - p) * v

@@ -1,0 +1,168 @@
+"""``Universe``: the DiT with its codec and text encoder, the flow-matching loss and the Euler sampler.
+
+Inputs per sample: ``history_frames`` CAM_FRONT frames (encoded to ``hist_latent_frames`` latent frames), the
+ego velocity (the C velocity token) and the route command / instruction as text. Outputs: ``traj_points``
+waypoints (x, y, yaw; ego frame, metres, radians) and, in video modes, ``future_frames`` frames decoded from
+``fut_latent_frames`` latent frames. Waypoints are modelled relative to a constant-velocity rollout of the
+current velocity, divided by ``traj_scale`` per axis.
+
+Noise: each sample's trajectory noise comes from its own generator seeded by (seed, token), and its video
+noise from another, so the modes see the same noise and a prediction does not depend on its batch.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from vatools.schema import load_frame
+
+from . import flow
+from .codec import PatchPCACodec, ToyTextEncoder, instruction_text
+from .config import UniverseConfig
+from .dit import UniverseDiT
+
+MODES = ("trajectory", "video", "joint")
+
+
+@dataclass
+class Conditioning:
+    tokens: list[str]
+    hist: torch.Tensor          # (B, C, Fh, h, w)
+    velocity: torch.Tensor      # (B, 2)
+    texts: list[str]
+    cv: torch.Tensor            # (B, K, 3) constant-velocity rollout
+    dt_s: float
+
+
+def _clip(refs, n: int) -> np.ndarray:
+    frames = [load_frame(r) for r in refs]
+    if not frames:
+        raise ValueError("a sample without frames cannot condition UNIVERSE")
+    frames = frames + [frames[-1]] * (n - len(frames))
+    return np.stack(frames[:n])
+
+
+class Universe(nn.Module):
+    def __init__(self, cfg: UniverseConfig, codec=None, text_encoder=None):
+        super().__init__()
+        self.cfg = cfg
+        self.dit = UniverseDiT(cfg)
+        self.codec = codec if codec is not None else PatchPCACodec(cfg.latent_channels, cfg.image_hw)
+        self.text_encoder = text_encoder if text_encoder is not None else ToyTextEncoder(cfg.text_dim, cfg.text_len)
+        self.register_buffer("traj_scale", torch.tensor(cfg.traj_scale, dtype=torch.float32))
+
+    # ------------------------------------------------------------------------------------ data
+    def condition(self, samples) -> Conditioning:
+        cfg = self.cfg
+        hist = np.stack([_clip(s.history_frames, cfg.history_frames) for s in samples])
+        dt = samples[0].trajectory_dt_s
+        if any(abs(s.trajectory_dt_s - dt) > 1e-9 for s in samples):
+            raise ValueError("a batch mixes trajectory step lengths")
+        vel = torch.tensor(np.stack([s.ego_velocity for s in samples]), dtype=torch.float32)
+        t = dt * torch.arange(1, cfg.traj_points + 1, dtype=torch.float32)
+        cv = torch.zeros(len(samples), cfg.traj_points, 3)
+        cv[..., :2] = t[None, :, None] * vel[:, None, :]
+        return Conditioning([s.token for s in samples], self.codec.encode(hist, cfg.hist_latent_frames), vel,
+                            [instruction_text(s) for s in samples], cv, dt)
+
+    def targets(self, samples, cond: Conditioning):
+        """Normalised GT waypoints ``(B, K, 3)`` with validity, and future latents ``(B, C, Ff, h, w)``."""
+        cfg = self.cfg
+        K = cfg.traj_points
+        traj = torch.zeros(len(samples), K, 3)
+        valid = torch.zeros(len(samples), K, dtype=torch.bool)
+        for i, s in enumerate(samples):
+            n = min(K, s.horizon)
+            traj[i, :n] = torch.tensor(s.trajectory[:n], dtype=torch.float32)
+            valid[i, :n] = torch.tensor(s.trajectory_valid[:n])
+        y0 = (traj - cond.cv) / self.traj_scale
+        fut = None
+        if cfg.lambda_vid > 0:
+            clips = np.stack([_clip(s.future_frames or s.history_frames[-1:], cfg.future_frames) for s in samples])
+            fut = self.codec.encode(clips, cfg.fut_latent_frames)
+        return y0, valid, fut
+
+    # ------------------------------------------------------------------------------------ training
+    def loss(self, cond: Conditioning, y0_a, valid, y0_v=None, generator=None) -> dict:
+        """``L = L_act + lambda_vid L_vid`` at one flow time per sample (shared by V and A)."""
+        B = y0_a.shape[0]
+        p = flow.sample_p(B, self.cfg.shift, generator)
+        text = self.text_encoder.encode(cond.texts)
+        eps_a = torch.randn(y0_a.shape, generator=generator)
+        ya = flow.noisy(y0_a, eps_a, p)
+        if self.cfg.clamp_trajectory:
+            ya = ya.clamp(-1, 1)
+        groups = {"C": self.dit.embed_context(cond.hist, cond.velocity), "A": self.dit.embed_traj(ya)}
+        use_video = self.cfg.lambda_vid > 0 and y0_v is not None
+        if use_video:
+            eps_v = torch.randn(y0_v.shape, generator=generator)
+            groups["V"] = self.dit.embed_video(flow.noisy(y0_v, eps_v, p))
+        out = self.dit.forward_groups(groups, p, text_emb=text)
+        err = (out["A"] - flow.target(y0_a, eps_a)).pow(2).mean(-1)
+        l_act = (err * valid).sum() / valid.sum().clamp_min(1)
+        total = l_act
+        l_vid = torch.zeros(())
+        if use_video:
+            l_vid = (out["V"] - flow.target(y0_v, eps_v)).pow(2).mean()
+            total = l_act + self.cfg.lambda_vid * l_vid
+        return {"loss": total, "l_act": l_act.detach(), "l_vid": l_vid.detach()}
+
+    # ------------------------------------------------------------------------------------ sampling
+    def _noise(self, tokens, shape, seed: int, stream: int) -> torch.Tensor:
+        out = []
+        for tok in tokens:
+            g = torch.Generator().manual_seed((seed * 1_000_003 + zlib.crc32(tok.encode()) * 2 + stream) % 2**63)
+            out.append(torch.randn(shape, generator=g))
+        return torch.stack(out)
+
+    @torch.no_grad()
+    def sample(self, cond: Conditioning, mode: str = "trajectory", steps: int | None = None, seed: int = 0,
+               cache: bool = True, attention: str = "split", noise: dict | None = None) -> dict:
+        """Euler sampling of the active groups: ``trajectory`` -> {A}, ``video`` -> {V}, ``joint`` -> {V, A}.
+
+        ``cache`` prefills C once (exact under ``mdvm``/``va_open``; ignored for ``full``). ``noise`` overrides
+        the initial noise per group (tests). Returns normalised waypoints ``"A"`` and/or latents ``"V"``.
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        cfg = self.cfg
+        steps = steps or cfg.steps
+        active = {"trajectory": ("A",), "video": ("V",), "joint": ("V", "A")}[mode]
+        B = len(cond.tokens)
+        h, w = cfg.latent_hw
+        ys = {}
+        if "A" in active:
+            ys["A"] = self._noise(cond.tokens, (cfg.traj_points, 3), seed, 0)
+            if cfg.clamp_trajectory:
+                ys["A"] = ys["A"].clamp(-1, 1)
+        if "V" in active:
+            ys["V"] = self._noise(cond.tokens, (cfg.latent_channels, cfg.fut_latent_frames, h, w), seed, 1)
+        if noise:
+            ys.update({g: v.clone() for g, v in noise.items() if g in active})
+        text = self.text_encoder.encode(cond.texts)
+        ctx = self.dit.embed_context(cond.hist, cond.velocity)
+        kv = self.dit.prefill(ctx, text, active) if cache and cfg.mask != "full" else None
+        grid = flow.p_grid(steps, cfg.shift)
+        for k in range(steps):
+            p = torch.full((B,), float(grid[k]))
+            groups = {g: (self.dit.embed_traj(ys[g]) if g == "A" else self.dit.embed_video(ys[g])) for g in active}
+            if kv is None:
+                groups["C"] = ctx
+            v = self.dit.forward_groups(groups, p, text_emb=text, cache=kv, attention=attention)
+            for g in active:
+                ys[g] = flow.euler_step(ys[g], v[g], float(grid[k]), float(grid[k + 1]))
+                if g == "A" and cfg.clamp_trajectory:
+                    ys[g] = ys[g].clamp(-1, 1)
+        return ys
+
+    def waypoints(self, cond: Conditioning, a: torch.Tensor) -> np.ndarray:
+        """Normalised waypoints -> ego-frame ``(B, K, 3)``."""
+        return (a * self.traj_scale + cond.cv).double().numpy()
+
+    def frames(self, v: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+        return self.codec.decode(v, size, self.cfg.future_frames // self.cfg.fut_latent_frames)

@@ -1,0 +1,88 @@
+"""The ``wan22`` backend: Wan2.2's VAE (diffusers ``AutoencoderKLWan``) and umT5 text encoder (transformers
+``UMT5EncoderModel``) behind the codec and text-encoder protocols of :mod:`.codec` (extra ``vatools[wan]``).
+
+Everything loads from a local diffusers-layout folder only (``vae/``, ``text_encoder/``, ``tokenizer/``;
+``local_files_only=True``, nothing is downloaded). The latent normalisation ``z' = (z - mean) / std`` is done
+here, explicitly: ``AutoencoderKLWan`` does not apply ``latents_mean``/``latents_std`` itself, and a config
+whose arrays do not have ``z_dim`` entries (e.g. the 16-value Wan2.1 defaults on a 48-channel VAE) is refused.
+Text: the encoder output is cut to each prompt's true length and zero-padded to ``text_len`` (no key mask),
+as Wan does with umT5.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _require():
+    try:
+        import diffusers  # noqa: F401
+        import transformers  # noqa: F401
+    except ImportError as exc:
+        from vatools.errors import MissingExtraError
+        raise MissingExtraError("the wan22 backend needs the 'wan' extra: pip install 'vatools[wan]'") from exc
+
+
+class Wan22Codec:
+    """Wan2.2 VAE as a :class:`~vatools.plugins.universe.codec.PatchPCACodec`-compatible codec."""
+
+    def __init__(self, root, device: str = "cpu", dtype=torch.float32):
+        _require()
+        from diffusers import AutoencoderKLWan
+
+        self.vae = AutoencoderKLWan.from_pretrained(str(Path(root)), subfolder="vae", local_files_only=True,
+                                                    torch_dtype=dtype).to(device).eval()
+        cfg = self.vae.config
+        mean, std = list(cfg.latents_mean), list(cfg.latents_std)
+        if len(mean) != cfg.z_dim or len(std) != cfg.z_dim:
+            raise ValueError(f"{root}/vae: latents_mean/std have {len(mean)}/{len(std)} values for z_dim "
+                             f"{cfg.z_dim}; the normalisation would silently mismatch")
+        shape = (1, cfg.z_dim, 1, 1, 1)
+        self.mean = torch.tensor(mean, dtype=torch.float32).view(shape)
+        self.std = torch.tensor(std, dtype=torch.float32).view(shape)
+        self.channels = cfg.z_dim
+        self.device, self.dtype = device, dtype
+
+    @torch.no_grad()
+    def encode(self, clips: np.ndarray, latent_frames: int | None = None) -> torch.Tensor:
+        """uint8 ``(B, T, H, W, 3)`` -> normalised ``(B, z_dim, 1 + (T - 1) / 4, H / 16, W / 16)``."""
+        x = torch.from_numpy(np.ascontiguousarray(clips)).permute(0, 4, 1, 2, 3).float() / 127.5 - 1.0
+        z = self.vae.encode(x.to(self.device, self.dtype)).latent_dist.mode().float().cpu()
+        if latent_frames is not None and z.shape[2] != latent_frames:
+            raise ValueError(f"{clips.shape[1]} frames give {z.shape[2]} latent frames, not {latent_frames}")
+        return (z - self.mean) / self.std
+
+    @torch.no_grad()
+    def decode(self, z: torch.Tensor) -> np.ndarray:
+        """Normalised latents -> uint8 ``(B, T, H, W, 3)``."""
+        x = self.vae.decode((z * self.std + self.mean).to(self.device, self.dtype)).sample.float().cpu()
+        return ((x.clamp(-1, 1) + 1) * 127.5).round().byte().permute(0, 2, 3, 4, 1).numpy()
+
+
+class UMT5TextEncoder:
+    """umT5 encoder outputs, cut to the prompt length and zero-padded to ``text_len``."""
+
+    def __init__(self, root, text_len: int = 512, device: str = "cpu"):
+        _require()
+        from transformers import AutoTokenizer, UMT5EncoderModel
+
+        root = str(Path(root))
+        self.tokenizer = AutoTokenizer.from_pretrained(root, subfolder="tokenizer", local_files_only=True)
+        self.model = UMT5EncoderModel.from_pretrained(root, subfolder="text_encoder", local_files_only=True)
+        self.model = self.model.to(device).eval()
+        self.text_len, self.device = text_len, device
+
+    @torch.no_grad()
+    def encode(self, texts: list[str]) -> torch.Tensor:
+        batch = self.tokenizer(list(texts), padding="max_length", truncation=True, max_length=self.text_len,
+                               return_tensors="pt")
+        ids, mask = batch["input_ids"].to(self.device), batch["attention_mask"].to(self.device)
+        hidden = self.model(input_ids=ids, attention_mask=mask).last_hidden_state.float().cpu()
+        lens = mask.sum(1).cpu()
+        out = torch.zeros(len(texts), self.text_len, hidden.shape[-1])
+        for i, n in enumerate(lens.tolist()):
+            out[i, :n] = hidden[i, :n]
+        return out
