@@ -336,7 +336,7 @@ def _demo_universe(out: Path, args, gt_video) -> None:
     consistency = render_table(build_table([("GT video (reference)", gt_video.summary), runs[2]], "consistency"),
                                "md")
     efficiency = render_table(build_table(runs[1:], "efficiency"), "md")
-    print(text + consistency + efficiency, end="")
+    print(text + "\n" + consistency + "\n" + efficiency, end="")
     from .atomic import atomic_write
     atomic_write(out / "universe_tables.md", "## planning (test split)\n\n" + text + "\n## consistency\n\n" +
                  consistency + "\n## efficiency\n\n" + efficiency)

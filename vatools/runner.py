@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from . import registry
 from .atomic import atomic_write, atomic_write_json
 from .errors import PredictionsFileError
@@ -94,7 +96,7 @@ def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", b
                 raise ValueError(f"model {model.name!r} returned token {p.token!r} for sample {s.token!r}")
             out[p.token] = p
         if shard is not None:
-            write_predictions(shard, preds)
+            write_predictions(shard, _videos_to_files({p.token: p for p in preds}, shard_dir.parent, batch))
     return out
 
 
@@ -130,7 +132,7 @@ def _finish(summary, metrics, rows, predictions, out, pdms_results=(), samples=(
     result = RunResult(summary, rows)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        write_predictions(out / PREDICTIONS, predictions)
+        write_predictions(out / PREDICTIONS, _videos_to_files(predictions, out, samples))
         if pdms_results:
             from vatools.metrics.pdms_csv import navsim_csv
             atomic_write(out / "tables" / "pdms_navsim.csv", navsim_csv(pdms_results))
@@ -142,6 +144,35 @@ def _finish(summary, metrics, rows, predictions, out, pdms_results=(), samples=(
             log.warning("report.html skipped: %s", exc)
         if (out / PARTIAL).exists():
             shutil.rmtree(out / PARTIAL)
+    return result
+
+
+def _videos_to_files(predictions: Mapping[str, Prediction], out: Path, samples=()) -> dict:
+    """Predictions whose video is an array get it written to ``videos/<token>.mp4`` (the interchange file holds
+    paths, not pixels; scoring in ``evaluate`` uses the arrays, ``score`` of the file the MP4s); the others are
+    returned unchanged."""
+    import re
+
+    import cv2
+
+    dt = {s.token: s.frame_dt_s for s in samples}
+    result = {}
+    for token, p in predictions.items():
+        if isinstance(p.video, np.ndarray):
+            path = out / "videos" / (re.sub(r"[^A-Za-z0-9_.-]", "_", token) + ".mp4")
+            if path.exists():   # written with its prediction shard
+                result[token] = Prediction(p.token, p.trajectory, p.dt_s, video=str(path), mode=p.mode, meta=p.meta)
+                continue
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.stem + ".tmp.mp4")
+            T, H, W, _ = p.video.shape
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), 1.0 / dt.get(token, 0.5), (W, H))
+            for frame in p.video:
+                writer.write(np.ascontiguousarray(frame[..., ::-1]))
+            writer.release()
+            tmp.replace(path)
+            p = Prediction(p.token, p.trajectory, p.dt_s, video=str(path), mode=p.mode, meta=p.meta)
+        result[token] = p
     return result
 
 
