@@ -48,6 +48,14 @@ def test_ray_two_worker_cluster_gives_identical_numbers(serial_run):
     assert _comparable(on_ray) == _comparable(serial_run)
 
 
+def test_consistency_shards_on_a_pool_give_identical_numbers(synthetic_samples):
+    kw = dict(dataset_options=SYN, mode="joint", consistency_max_samples=6, video_quality=False, pdms=None)
+    serial = evaluate("ground_truth", "synthetic", **kw)
+    pooled = evaluate("ground_truth", "synthetic", executor="local", workers=2, **kw)
+    assert serial.summary["metrics"]["consistency_sim2"]["n"] == 6
+    assert _comparable(pooled) == _comparable(serial)
+
+
 def test_sharding_does_not_change_planning_sums(synthetic_samples):
     from vatools.metrics.planning import PlanningConventions
     from vatools.scoring import planning_records, planning_shard

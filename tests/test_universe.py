@@ -192,3 +192,17 @@ def test_demo_checkpoint_beats_constant_velocity_on_unseen_scenes(synthetic_samp
     uni = evaluate("universe", "synthetic", **kw).summary["metrics"]
     cv = evaluate("constant_velocity", "synthetic", **kw).summary["metrics"]
     assert uni["L2@3s"]["value"] < cv["L2@3s"]["value"]
+
+
+def test_video_only_run_writes_a_readable_predictions_file(tmp_path):
+    from vatools.io import read_predictions
+    from vatools.runner import evaluate
+
+    run = evaluate("universe", "synthetic", dataset_options={"scenes": 6, "seed": 3}, mode="video", out=tmp_path,
+                   tokens=["syn-3-0000-k03", "syn-3-0000-k04"], video_quality=False)
+    assert "L2@3s" not in run.summary["metrics"] and "consistency" in run.summary["skipped"]
+    preds = read_predictions(tmp_path / "predictions.parquet")
+    p = preds["syn-3-0000-k03"]
+    assert p.trajectory is None and str(p.video).endswith(".mp4")
+    from vatools.video import load_clip
+    assert len(load_clip(p.video)) == 8

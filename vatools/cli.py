@@ -66,10 +66,17 @@ def _print_summary(result) -> None:
     from .tables import markdown_table
 
     planning = result.summary["protocols"]["planning"]
-    print(f"planning protocol {planning['name']!r}: {planning['num_used']} of {planning['num_samples']} samples "
-          "used; L2 in m, Col in %")
-    print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows([(result.summary["model"]["name"],
-                                                                       result.summary)]), digits=2))
+    if "L2@1s" in result.summary["metrics"]:
+        print(f"planning protocol {planning['name']!r}: {planning['num_used']} of {planning['num_samples']} "
+              "samples used; L2 in m, Col in %")
+        print(markdown_table(["model", *PLANNING_COLUMNS], planning_rows([(result.summary["model"]["name"],
+                                                                           result.summary)]), digits=2))
+    for name in ("fid", "fvd", "consistency_sim2", "consistency_origin"):
+        if name in result.summary["metrics"]:
+            m = result.summary["metrics"][name]
+            print(f"{name} ({m['protocol']}, n = {m['n']}): {m['value']:.4f}")
+    for name, why in result.summary["skipped"].items():
+        print(f"skipped {name}: {why}")
     if "pdms" in result.summary["metrics"]:
         print(f"NAVSIM PDMS, protocol {result.summary['metrics']['pdms']['protocol']!r} "
               f"({result.summary['metrics']['pdms']['n']} scenes); sub-scores are means of per-scene values")
@@ -82,9 +89,7 @@ def _print_summary(result) -> None:
 def cmd_evaluate(args) -> int:
     from .runner import evaluate
 
-    chosen = _metric_set(args.metrics)
-    if "fid" in chosen and "fvd" not in chosen or "fvd" in chosen and "fid" not in chosen:
-        log.info("FID and FVD are computed together from the same clips")
+    chosen = _metric_set(args.metrics)   # FID and FVD are computed together from the same clips
     result = evaluate(args.model, args.dataset, out=args.out, split=args.split, root=args.root, mode=args.mode,
                       batch_size=args.batch_size, planning=args.planning, checkpoint=args.checkpoint,
                       vo_backend=args.vo_backend, consistency="consistency" in chosen,
@@ -379,7 +384,8 @@ def cmd_consistency(args) -> int:
     from .dpvo_bridge.backends import get_backend
     from .dpvo_bridge.consistency import consistency_table
     from .io import read_predictions
-    from .runner import resolve_dataset, score_consistency
+    from .runner import resolve_dataset
+    from .scoring import score_consistency
 
     loader = resolve_dataset(args.dataset, split=args.split, root=args.root, **_dataset_options(args))
     samples = [s for s in loader if s.trajectory_valid.all()]

@@ -6,7 +6,8 @@ Layout (Parquet, or JSON-lines with the same keys, one object per line):
 column         type                        meaning
 =============  ==========================  =====================================================
 token          string, unique              the sample token
-trajectory     list of [x, y, yaw] rows    ego frame of the anchor, metres / radians, k = 1..T
+trajectory     list of [x, y, yaw] rows    ego frame of the anchor, metres / radians, k = 1..T;
+                                           null only in a video-only row (with a video column)
 dt_s           float > 0                   time between trajectory rows
 video_path     string, optional            a video file or frame folder, relative to the file
 video_frames   list of strings, optional   the video as frame files, relative to the file
@@ -149,7 +150,9 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
         if expected is not None and token not in expected:
             problems.append(Problem("unknown token (not in the expected token list)", token=token, column="token"))
         traj = r.get("trajectory")
-        if not isinstance(traj, list) or not traj:
+        if traj is None and (r.get("video_path") is not None or r.get("video_frames") is not None):
+            pass   # a video-only prediction
+        elif not isinstance(traj, list) or not traj:
             problems.append(Problem(f"expected a non-empty list of [x, y, yaw] rows, got {traj!r}", token=token,
                                     column="trajectory"))
         else:
@@ -226,7 +229,9 @@ def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | N
             video = tuple(str(base / f) for f in r["video_frames"])
         meta = {k: v for k, v in r.items() if k not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS and v is not None}
         out[r["token"]] = Prediction(
-            token=r["token"], trajectory=np.asarray(r["trajectory"], dtype=np.float64), dt_s=float(r["dt_s"]),
+            token=r["token"],
+            trajectory=None if r["trajectory"] is None else np.asarray(r["trajectory"], dtype=np.float64),
+            dt_s=float(r["dt_s"]),
             video=video, mode=r.get("mode"), meta=meta)
     return out
 
@@ -234,11 +239,8 @@ def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | N
 def _rows_for(predictions, base: Path) -> list[dict]:
     rows = []
     for p in predictions:
-        if p.trajectory is None:
-            raise PredictionsFileError("the predictions file needs a trajectory for every token", token=p.token,
-                                       column="trajectory")
-        row = {"token": p.token, "trajectory": np.asarray(p.trajectory, dtype=np.float64).tolist(),
-               "dt_s": float(p.dt_s)}
+        traj = None if p.trajectory is None else np.asarray(p.trajectory, dtype=np.float64).tolist()
+        row = {"token": p.token, "trajectory": traj, "dt_s": float(p.dt_s)}
         if isinstance(p.video, np.ndarray):
             raise PredictionsFileError("a video array cannot go into a predictions file; save it and pass "
                                        "its path", token=p.token, column="video_path")

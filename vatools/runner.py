@@ -23,8 +23,8 @@ from .errors import PredictionsFileError
 from .io import read_predictions, write_predictions
 from .results import PREDICTIONS, SUMMARY, RunResult, new_summary, token_list_sha256, write_run
 from .schema import Prediction, Sample
-from .scoring import (_progress, pdms_records, pdms_shard, planning_conventions, planning_records, planning_shard,
-                      score_consistency, score_video_quality)
+from .scoring import (_progress, consistency_records, consistency_shard, consistency_subset, pdms_records,
+                      pdms_shard, planning_conventions, planning_records, planning_shard, score_video_quality)
 
 log = logging.getLogger("vatools.runner")
 
@@ -241,7 +241,7 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
     ``planning`` names the planning preset(s): the first is the headline protocol, the others are reported
     beside it as ``<preset>/L2@1s`` …; ``"all"`` scores every preset. ``pdms`` names the PDMS protocol
     (None skips it); it runs where the dataset supplies PDMS scenes. ``consistency`` and ``video_quality``
-    run on models that return video. Planning and PDMS run in shards on ``executor`` (``serial``,
+    run on models that return video. Planning, PDMS and consistency run in shards on ``executor`` (``serial``,
     ``local``, ``ray``; same numbers on each). With ``out``, predictions are written batch by batch and an
     interrupted run resumes from them; a finished run is replaced only with ``overwrite``.
     """
@@ -277,7 +277,8 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
                          "resumed_batches": resumed, "peak_rss_mb": _peak_rss_mb()}
     pdms_results = _add_pdms(summary, metrics, rows, p_records, pdms)
     if consistency:
-        _add_consistency(summary, metrics, rows, samples, predictions, vo_backend, consistency_max_samples)
+        _add_consistency(summary, metrics, rows, samples, predictions, vo_backend, consistency_max_samples,
+                         executor=executor, workers=workers, address=address)
     else:
         summary["skipped"]["consistency"] = "consistency not requested"
     if not video_quality:
@@ -375,13 +376,31 @@ def _add_pdms(summary, metrics, rows, records, protocol) -> list:
     return results
 
 
-def _add_consistency(summary, metrics, rows, samples, predictions, backend, max_samples) -> None:
-    c_metrics, c_rows, skipped = score_consistency(samples, predictions, backend=backend, max_samples=max_samples)
+def _consistency_job(job: dict) -> dict:
+    return consistency_shard(job["samples"], job["predictions"], job["backend"])
+
+
+def _add_consistency(summary, metrics, rows, samples, predictions, backend, max_samples, executor="serial",
+                     workers=None, address=None) -> None:
+    """Consistency of the clips a model generated, in shards of clips on ``executor`` (VO is the costly part)."""
+    from .executors import get_executor, split_evenly
+
+    todo = consistency_subset(samples, predictions, max_samples)
+    if not todo:
+        summary["skipped"]["consistency"] = "the model returned no video with a trajectory (use --mode joint)"
+        return
+    ex = get_executor(executor, workers=workers, address=address)
+    try:
+        parts = [todo] if ex.name == "serial" else split_evenly(todo, 2 * ex.workers)
+        shards = ex.map(_consistency_job, [{"samples": part, "predictions": {s.token: predictions[s.token]
+                                                                               for s in part}, "backend": backend}
+                                           for part in parts])
+    finally:
+        ex.close()
+    c_metrics, c_rows = consistency_records(shards, len(todo))
     metrics.update(c_metrics)
-    summary["skipped"].update(skipped)
-    if c_metrics:
-        summary["protocols"]["consistency"] = {"name": "consistency_sim2", "also": ["consistency_origin"],
-                                               "backend": backend, "ground_plane": "camera track, current frame"}
+    summary["protocols"]["consistency"] = {"name": "consistency_sim2", "also": ["consistency_origin"],
+                                           "backend": backend, "ground_plane": "camera track, current frame"}
     for row in rows:
         row.update(c_rows.get(row["token"], {}))
 

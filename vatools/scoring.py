@@ -160,30 +160,32 @@ def score_samples(samples: Sequence[Sample], predictions: Mapping[str, Predictio
     return metrics, shard["rows"], protocol
 
 
-def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, backend="opencv",
-                      max_samples: int | None = None) -> tuple[dict, dict, dict]:
-    """Video-action consistency of predictions that carry a video: VO on [current frame] + predicted frames,
-    Sim(2) and origin-anchored errors against the predicted trajectory's camera track.
+def consistency_subset(samples: Sequence[Sample], predictions: Mapping[str, Prediction],
+                       max_samples: int | None = None) -> list[Sample]:
+    """The samples whose prediction has a video and a trajectory, thinned to an evenly spaced, deterministic
+    subset."""
+    todo = [s for s in samples if predictions[s.token].video is not None and predictions[s.token].trajectory
+            is not None]
+    if max_samples is not None and len(todo) > max_samples:
+        step = len(todo) / max_samples
+        todo = [todo[int(i * step)] for i in range(max_samples)]
+    return todo
 
-    Returns metric records, ``{token: per-sample values}`` and ``skipped`` reasons (empty when it ran).
-    """
+
+def consistency_shard(samples: Sequence[Sample], predictions: Mapping[str, Prediction], backend="opencv") -> dict:
+    """One shard of video-action consistency: VO on [current frame] + predicted frames, Sim(2) and
+    origin-anchored errors against the predicted trajectory's camera track; accumulator states and rows."""
     from vatools.dpvo_bridge.backends import get_backend
     from vatools.dpvo_bridge.consistency import PROTOCOLS, ConsistencyAccumulator
     from vatools.dpvo_bridge.ground_plane import camera_track_on_ground, reference_camera_track
 
     from .video import load_clip
 
-    todo = [s for s in samples if predictions[s.token].video is not None]
-    if not todo:
-        return {}, {}, {"consistency": "the model returned no video (use --mode video or joint)"}
-    if max_samples is not None and len(todo) > max_samples:
-        step = len(todo) / max_samples  # an evenly spaced, deterministic subset
-        todo = [todo[int(i * step)] for i in range(max_samples)]
     vo = get_backend(backend) if isinstance(backend, str) else backend
     accs = {name: ConsistencyAccumulator(alignment) for name, alignment in PROTOCOLS.items()}
     per: dict[str, dict] = {}
     skipped_samples = 0
-    for s in _progress(todo, desc="consistency", unit="clip"):
+    for s in _progress(samples, desc="consistency", unit="clip"):
         p = predictions[s.token]
         if s.camera is None or not s.history_frames or abs(s.frame_dt_s - p.dt_s) > 1e-9:
             skipped_samples += 1
@@ -203,12 +205,37 @@ def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Predi
                 # the aligned VO camera track in the ego frame, for plots and 3-D inspection
                 row["vo_track_sim2"] = (res.aligned[0] + lever).tolist()
         per[s.token] = row
+    return {"states": {name: acc.state_dict() for name, acc in accs.items()}, "rows": per,
+            "skipped_samples": skipped_samples, "backend": getattr(vo, "name", str(backend))}
+
+
+def consistency_records(shards: Sequence[dict], evaluated: int) -> tuple[dict, dict]:
+    """Merge consistency shards (exact sums: any grouping gives the same means) into metric records and rows."""
+    from vatools.dpvo_bridge.consistency import PROTOCOLS, ConsistencyAccumulator
+
     metrics = {}
-    for name, acc in accs.items():
+    for name, alignment in PROTOCOLS.items():
+        acc = ConsistencyAccumulator(alignment)
+        for shard in shards:
+            part = ConsistencyAccumulator(alignment)
+            part.load_state_dict(shard["states"][name])
+            acc.merge(part)
         metrics[name] = metric_entry(acc.compute(), unit="m", higher_is_better=False, n=acc.count, protocol=name,
-                                     excluded=acc.excluded, backend=getattr(vo, "name", str(backend)),
-                                     evaluated=len(todo), skipped_samples=skipped_samples)
-    return metrics, per, {}
+                                     excluded=acc.excluded, backend=shards[0]["backend"], evaluated=evaluated,
+                                     skipped_samples=sum(sh["skipped_samples"] for sh in shards))
+    rows = {t: r for sh in shards for t, r in sh["rows"].items()}
+    return metrics, rows
+
+
+def score_consistency(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, backend="opencv",
+                      max_samples: int | None = None) -> tuple[dict, dict, dict]:
+    """Video-action consistency in one process. Returns metric records, ``{token: per-sample values}`` and
+    ``skipped`` reasons (empty when it ran)."""
+    todo = consistency_subset(samples, predictions, max_samples)
+    if not todo:
+        return {}, {}, {"consistency": "the model returned no video with a trajectory (use --mode joint)"}
+    metrics, rows = consistency_records([consistency_shard(todo, predictions, backend)], len(todo))
+    return metrics, rows, {}
 
 
 def score_video_quality(samples: Sequence[Sample], predictions: Mapping[str, Prediction], *, device="auto",

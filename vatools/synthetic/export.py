@@ -23,10 +23,7 @@ from ..atomic import atomic_write, atomic_write_json
 from ..frames import global_to_ego_poses, wrap_angle
 from .pdms_scenes import navsim_type, scene_map
 from .samples import default_camera, route_command
-from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
-
-EGO_HEIGHT_M = 1.6
-
+from .world import EGO_LENGTH_M, EGO_WIDTH_M, TICK_DT_S, TICKS_PER_KEYFRAME, Scene
 
 def _token(*parts, n: int = 32) -> str:
     return hashlib.sha1("/".join(map(str, parts)).encode()).hexdigest()[:n]
@@ -296,7 +293,7 @@ def write_bench2drive(scenes: list[Scene], out, *, camera=None, render: bool = T
             ego2world_lh = _lh(_pose_matrix(x, y, yaw))
             ego2world_lh[2, 3] = 0.0
             boxes = [{"class": "ego_vehicle", "id": 0, "location": [x, -y, 0.0], "rotation": [0.0, 0.0, -np.degrees(yaw)],
-                      "center": [x, -y, 0.8], "extent": [2.042, 0.925, 0.8], "world2ego": np.linalg.inv(ego2world_lh).tolist(),
+                      "center": [x, -y, 0.8], "extent": [EGO_LENGTH_M / 2, EGO_WIDTH_M / 2, 0.8], "world2ego": np.linalg.inv(ego2world_lh).tolist(),
                       "speed": float(scene.ego_speed[tick]), "state": "dynamic"}]
             for a in scene.agents:
                 ax_, ay_, ayaw = a.poses[tick]
