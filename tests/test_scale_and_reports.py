@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
 from html.parser import HTMLParser
 from importlib import resources
 
@@ -211,6 +212,27 @@ def test_report_html_links_tables_and_plots(two_runs):
         assert (run / ref).is_file(), ref
     assert "tables/planning.md" in parser.refs and "plots/horizon.png" in parser.refs
     assert any(r.startswith("plots/bev_") for r in parser.refs)
+
+
+def test_report_renders_in_headless_chromium(two_runs, tmp_path):
+    import shutil
+
+    import cv2
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium is not installed (make test installs it where apt-get is available)")
+    shot = tmp_path / "report.png"
+    page = (two_runs / "constant_velocity" / "report.html").resolve()
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                    "--window-size=1000,2400", f"--screenshot={shot}", page.as_uri()],
+                   capture_output=True, timeout=120, check=True)
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[:2] == (2400, 1000)
+    # the plots were loaded and drawn: matplotlib's default blue line and the agents' blue boxes are there
+    blue = np.all(np.abs(img.astype(int) - (180, 119, 31)) < 30, axis=-1) | \
+        np.all(np.abs(img.astype(int) - (165, 111, 74)) < 30, axis=-1)
+    assert blue.sum() > 200
 
 
 def test_cli_plot_draws_a_sample(two_runs):

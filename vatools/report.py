@@ -90,33 +90,32 @@ def _html(summary, metric_rows, tables, images, out: Path) -> str:
              f"<h1>{e(summary['model']['name'])} on {e(str(ds['name']))}"
              f"{' / ' + e(str(ds['split'])) if ds.get('split') else ''}</h1>",
              f"<p>{ds['num_samples']} samples; vatools {e(str(summary.get('vatools_version')))}; "
-             f"created {e(str(summary.get('created_utc')))}.</p>", "<h2>Metrics</h2>", "<table>",
-             "<tr><th>metric</th><th>value</th><th>unit</th><th>n</th><th>protocol</th></tr>"]
-    for name, value, unit, n, protocol in metric_rows:
-        shown = "–" if value is None else f"{value:.4f}"
-        parts.append(f"<tr><td>{e(name)}</td><td>{shown}</td><td>{e(unit)}</td><td>{n}</td>"
-                     f"<td>{e(str(protocol))}</td></tr>")
-    parts.append("</table>")
-    if summary.get("skipped"):
-        parts.append("<h2>Skipped</h2><ul>")
-        parts += [f"<li>{e(k)}: {e(str(v))}</li>" for k, v in summary["skipped"].items()]
-        parts.append("</ul>")
-    parts.append("<h2>Tables</h2><ul>")
-    parts += [f"<li><a href=\"tables/{layout}.md\">{e(layout)}</a></li>" for layout in tables]
-    parts += ["<li><a href=\"tables/summary.md\">all metrics</a></li>"]
-    if (out / "tables" / "pdms_navsim.csv").exists():
-        parts.append("<li><a href=\"tables/pdms_navsim.csv\">PDMS per scene (NAVSIM's CSV layout)</a></li>")
-    parts.append("</ul>")
-    for layout, text in tables.items():
-        parts.append(f"<h3>{e(layout)}</h3><pre>{e(text)}</pre>")
+             f"created {e(str(summary.get('created_utc')))}.</p>"]
+    if tables:
+        parts.append("<h2>Tables</h2>")
+        for layout, text in tables.items():
+            parts.append(f"<h3><a href=\"tables/{layout}.md\">{e(layout)}</a></h3><pre>{e(text)}</pre>")
     if images:
         parts.append("<h2>Plots</h2>")
         for caption, path in images:
             rel = Path(path).relative_to(out).as_posix()
             parts.append(f"<figure><img src=\"{e(rel)}\" alt=\"{e(caption)}\"><figcaption>{e(caption)}</figcaption>"
                          "</figure>")
+    if summary.get("skipped"):
+        parts.append("<h2>Skipped</h2><ul>")
+        parts += [f"<li>{e(k)}: {e(str(v))}</li>" for k, v in summary["skipped"].items()]
+        parts.append("</ul>")
+    parts += ["<h2>All metrics</h2>", "<table>",
+              "<tr><th>metric</th><th>value</th><th>unit</th><th>n</th><th>protocol</th></tr>"]
+    for name, value, unit, n, protocol in metric_rows:
+        shown = "–" if value is None else f"{value:.4f}"
+        parts.append(f"<tr><td>{e(name)}</td><td>{shown}</td><td>{e(unit)}</td><td>{n}</td>"
+                     f"<td>{e(str(protocol))}</td></tr>")
+    parts.append("</table>")
     parts.append("<h2>Files</h2><ul>")
-    parts += [f"<li><a href=\"{f}\">{f}</a></li>" for f in ("summary.json", "config.json", "per_sample.parquet",
-                                                             "predictions.parquet")]
+    files = ["tables/summary.md", "summary.json", "config.json", "per_sample.parquet", "predictions.parquet"]
+    if (out / "tables" / "pdms_navsim.csv").exists():
+        files.insert(1, "tables/pdms_navsim.csv")
+    parts += [f"<li><a href=\"{f}\">{f}</a></li>" for f in files]
     parts.append("</ul></body></html>")
     return "\n".join(parts) + "\n"
