@@ -310,7 +310,6 @@ class UniverseDiT(nn.Module):
                 xs = {g: blk.finish(x, attn[g], mods[g], tkv) for g, x in xs.items()}
             for g in gs:
                 out[g] = xs[g]
-            # for the shared backbone the future groups were processed together; two_dit runs each apart
         return {g: self._head(g, out[g], t_future) for g in futures}
 
     def _masked_attention(self, qs, kv, present, keys):
