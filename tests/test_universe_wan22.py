@@ -67,3 +67,54 @@ def test_umt5_text_is_cut_and_zero_padded(wan_root):
     assert out.shape == (2, 8, 32)
     # "turn left" + </s> = 3 tokens: the rest is exactly zero (Wan pads and attends without a key mask)
     assert out[0, :3].abs().sum() > 0 and not out[0, 3:].any()
+
+
+def test_wan_transformer_weights_load_into_the_dit_and_compute_the_same():
+    """One diffusers WanTransformerBlock and our Block with the mapped weights give the same output, and so do
+    the time embedding, the text projection and the video head (random, perturbed tiny instances)."""
+    from vatools.plugins.universe import UniverseConfig
+    from vatools.plugins.universe.dit import UniverseDiT
+    from vatools.plugins.universe.wan22 import load_wan_transformer
+
+    torch.manual_seed(0)
+    wan = diffusers.WanTransformer3DModel(patch_size=(1, 2, 2), num_attention_heads=2, attention_head_dim=12,
+                                          in_channels=4, out_channels=4, text_dim=8, freq_dim=16, ffn_dim=32,
+                                          num_layers=2, cross_attn_norm=True, qk_norm="rms_norm_across_heads",
+                                          eps=1e-6, rope_max_seq_len=32).eval()
+    with torch.no_grad():
+        for p in wan.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    cfg = UniverseConfig(name="wan-tiny", dim=24, heads=2, layers=2, ffn=32, latent_channels=4, latent_hw=(4, 6),
+                         hist_latent_frames=1, fut_latent_frames=1, text_dim=8, text_len=5, freq_dim=16)
+    dit = UniverseDiT(cfg).eval()
+    untouched = load_wan_transformer(dit, state=wan.state_dict())
+    assert all(k.split(".")[0] in ("vel_in", "traj_in", "traj_out", "modality", "traj_head_mod") for k in untouched)
+    B, t = 2, torch.tensor([300.0, 850.0])
+    z = torch.randn(B, 4, 2, 4, 6)                           # 2 latent frames of 4 x 6: 12 tokens
+    text = torch.randn(B, 5, 8)
+    with torch.no_grad():
+        temb, timestep_proj, enc, _ = wan.condition_embedder(t, text, None)
+        e, mod = dit.backbones[0].time(t)
+        torch.testing.assert_close(e, temb, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(mod, timestep_proj.unflatten(1, (6, -1)), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(dit.text_proj(text), enc, rtol=1e-5, atol=1e-5)
+        x = wan.patch_embedding(z).flatten(2).transpose(1, 2)
+        torch.testing.assert_close(dit.video_in(dit.patchify(z)), x, rtol=1e-5, atol=1e-5)
+        rotary = wan.rope(z)
+        angles = torch.cat([dit._positions()["C"][:-1], dit._positions()["V"]])   # frames 0 and 1
+        ours, theirs = x.clone(), x.clone()
+        for blk_ours, blk_wan in zip(dit.backbones[0].blocks, wan.blocks):
+            m = blk_ours.modulation + mod
+            q, k, v = blk_ours.qkv(ours, m, angles)
+            ours = blk_ours.finish(ours, torch.nn.functional.scaled_dot_product_attention(q, k, v), m,
+                                   blk_ours.text_kv(enc))
+            theirs = blk_wan(theirs, enc, timestep_proj.unflatten(1, (6, -1)), rotary)
+        torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-4)
+        # the head: diffusers' norm_out / scale_shift_table / proj_out / unpatchify against ours
+        shift, scale = (wan.scale_shift_table + temb.unsqueeze(1)).chunk(2, dim=1)
+        h = wan.proj_out(wan.norm_out(theirs.float()) * (1 + scale) + shift)
+        h = h.reshape(B, 2, 2, 3, 1, 2, 2, 4).permute(0, 7, 1, 4, 2, 5, 3, 6).flatten(6, 7).flatten(4, 5).flatten(2, 3)
+        mod_h = dit.video_head_mod + e[:, None]
+        hh = dit.video_norm(theirs.float()) * (1 + mod_h[:, 1:2]) + mod_h[:, 0:1]
+        mine = dit.unpatchify(dit.video_out(hh), 2)
+        torch.testing.assert_close(mine, h, rtol=1e-5, atol=1e-5)

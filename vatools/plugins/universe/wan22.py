@@ -6,7 +6,8 @@ Everything loads from a local diffusers-layout folder only (``vae/``, ``text_enc
 here, explicitly: ``AutoencoderKLWan`` does not apply ``latents_mean``/``latents_std`` itself, and a config
 whose arrays do not have ``z_dim`` entries (e.g. the 16-value Wan2.1 defaults on a 48-channel VAE) is refused.
 Text: the encoder output is cut to each prompt's true length and zero-padded to ``text_len`` (no key mask),
-as Wan does with umT5.
+as Wan does with umT5. :func:`load_wan_transformer` maps a ``WanTransformer3DModel``'s weights onto the
+UNIVERSE DiT (the block layout is the same); the trajectory modules keep their zero-initialised heads.
 """
 
 from __future__ import annotations
@@ -86,3 +87,69 @@ class UMT5TextEncoder:
         for i, n in enumerate(lens.tolist()):
             out[i, :n] = hidden[i, :n]
         return out
+
+
+def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
+    """Map a diffusers ``WanTransformer3DModel`` state dict onto :class:`~.dit.UniverseDiT` parameter names.
+
+    The block layout is the same (diffusers' ``norm2`` is the affine cross-attention norm, ours ``norm3``).
+    The video patch embedding (a Conv3d) becomes a Linear on ``(C, p, p)`` patches, and the output projection's
+    rows are reordered from diffusers' ``(p_h, p_w, C)`` to ``(C, p_h, p_w)``. The trajectory and velocity
+    modules and the modality embeddings have no Wan counterpart and keep their initialisation. With
+    ``backbones=2`` (the Two-DiT variant) both backbones start from the same weights.
+    """
+    p, c = cfg.patch, cfg.latent_channels
+    out = {}
+    pairs = {"condition_embedder.time_embedder.linear_1": "time_embedding.0",
+             "condition_embedder.time_embedder.linear_2": "time_embedding.2",
+             "condition_embedder.time_proj": "time_projection.1"}
+    block = {"attn1.to_q": "q", "attn1.to_k": "k", "attn1.to_v": "v", "attn1.to_out.0": "o",
+             "attn1.norm_q": "norm_q", "attn1.norm_k": "norm_k", "attn2.to_q": "cq", "attn2.to_k": "ck",
+             "attn2.to_v": "cv", "attn2.to_out.0": "co", "attn2.norm_q": "norm_cq", "attn2.norm_k": "norm_ck",
+             "norm2": "norm3", "ffn.net.0.proj": "ffn.0", "ffn.net.2": "ffn.2"}
+    for key, value in wan_state.items():
+        name, _, leaf = key.rpartition(".")
+        for b in range(backbones):
+            if name in pairs:
+                out[f"backbones.{b}.{pairs[name]}.{leaf}"] = value
+            elif key.startswith("blocks."):
+                _, i, rest = key.split(".", 2)
+                if rest == "scale_shift_table":
+                    out[f"backbones.{b}.blocks.{i}.modulation"] = value
+                else:
+                    sub, _, leaf2 = rest.rpartition(".")
+                    if sub in block:
+                        out[f"backbones.{b}.blocks.{i}.{block[sub]}.{leaf2}"] = value
+        if name == "condition_embedder.text_embedder.linear_1":
+            out[f"text_proj.0.{leaf}"] = value
+        elif name == "condition_embedder.text_embedder.linear_2":
+            out[f"text_proj.2.{leaf}"] = value
+        elif key == "patch_embedding.weight":
+            out["video_in.weight"] = value.reshape(value.shape[0], -1)
+        elif key == "patch_embedding.bias":
+            out["video_in.bias"] = value
+        elif key == "scale_shift_table":
+            out["video_head_mod"] = value
+        elif key == "proj_out.weight":
+            out["video_out.weight"] = value.reshape(p, p, c, -1).permute(2, 0, 1, 3).reshape(c * p * p, -1)
+        elif key == "proj_out.bias":
+            out["video_out.bias"] = value.reshape(p, p, c).permute(2, 0, 1).reshape(-1)
+    return out
+
+
+def load_wan_transformer(dit, root=None, state: dict | None = None) -> list[str]:
+    """Load Wan2.2 transformer weights (a local diffusers folder's ``transformer/`` or a state dict) into
+    ``dit``; returns the UniverseDiT parameters that stay as initialised (the trajectory-side modules)."""
+    if state is None:
+        _require()
+        from diffusers import WanTransformer3DModel
+        state = WanTransformer3DModel.from_pretrained(str(Path(root)), subfolder="transformer",
+                                                      local_files_only=True).state_dict()
+    mapped = wan_transformer_state(state, dit.cfg, backbones=len(dit.backbones))
+    own = dit.state_dict()
+    bad = [k for k, v in mapped.items() if k not in own or own[k].shape != v.shape]
+    if bad:
+        raise ValueError(f"Wan weights do not fit this UniverseConfig (dim, heads, layers, ffn, latent channels, "
+                         f"patch, text_dim): first mismatches {bad[:3]}")
+    dit.load_state_dict(mapped, strict=False)
+    return sorted(set(own) - set(mapped))
