@@ -278,7 +278,7 @@ class NuScenesLoader(SampleIndex):
         scene = self.tables["scene"].get(scene_token, {})
         meta = {"scene_description": scene.get("description", ""), "pose_channel": self._pose_channel(token),
                 "yaw_formula": "zyx (devkit quaternion_yaw)", "frame": "flat (yaw-only) ego frame",
-                "timestamp_gap": bool(gap or not h_grid[pad:].all())}
+                "timestamp_gap": bool(gap or not h_grid.all())}
         command = None
         if self.command_mode == "gt_future":
             command = command_from_future(traj[n_valid - 1] if n_valid else (0.0, 0.0), n_valid > 0)

@@ -120,6 +120,10 @@ def test_nuscenes_dropped_keyframe_is_a_gap(worlds, tmp_path):
     # from that step on the chain is off the 0.5 s grid
     assert s.trajectory_valid.tolist() == [True] + [False] * 7 and s.meta["timestamp_gap"]
     assert by_time[worlds[1].tick_timestamp_us(10)].trajectory_valid[:2].tolist() == [True, True]
+    # history of keyframe 8: slots hold keyframes 4, 5, 7, 8; 7 is 0.5 s back (on the grid), 5 is 1.5 s back
+    # where 1.0 s was expected, so it and the older slot are invalid
+    later = by_time[worlds[1].tick_timestamp_us(40)]
+    assert later.history_valid.tolist() == [False, False, True, True] and later.meta["timestamp_gap"]
 
 
 def test_nuscenes_yaw_formula_with_large_roll_and_pitch(worlds, reference, tmp_path):
