@@ -354,6 +354,19 @@ def test_loaders_are_registered_and_run_end_to_end(nuscenes_root, navsim_root, t
                  "--split", "mini_val", "--out", str(out)]) == 0
     run = read_run(out)
     assert run.summary["dataset"]["num_samples"] == 21 and "pdms" in run.summary["skipped"]
+    # loader options from the command line: the same tables under another version name
+    import shutil
+    other = tmp_path / "trainval"
+    shutil.copytree(nuscenes_root / "v1.0-mini", other / "v1.0-trainval")
+    (other / "samples").symlink_to(nuscenes_root / "samples")
+    # without the option the default version's folder is missing: the CLI says so and exits 2
+    assert main(["evaluate", "--model", "constant_velocity", "--dataset", "nuscenes", "--root", str(other)]) == 2
+    assert main(["evaluate", "--model", "constant_velocity", "--dataset", "nuscenes", "--root", str(other),
+                 "--dataset-option", "version=v1.0-trainval", "--dataset-option", "command=\"gt_future\"",
+                 "--out", str(tmp_path / "nus2")]) == 0
+    summary = read_run(tmp_path / "nus2").summary
+    assert summary["dataset"]["options"] == {"version": "v1.0-trainval", "command": "gt_future"}
+    assert summary["dataset"]["num_samples"] == 42
     out = tmp_path / "navsim"
     from vatools.runner import evaluate
     result = evaluate("ground_truth", "navsim", root=navsim_root, split="mini", out=out,

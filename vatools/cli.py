@@ -19,6 +19,9 @@ def _add_dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default=None, help="dataset split")
     p.add_argument("--scenes", type=int, default=None, help="synthetic benchmark: number of scenes")
     p.add_argument("--seed", type=int, default=0, help="synthetic world seed / random seed (default 0)")
+    p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a loader option, e.g. version=v1.0-trainval (nuScenes) or tokens=navtest.yaml (NAVSIM); "
+                        "VALUE is read as JSON when it parses, else as a string; repeatable")
 
 
 def _add_planning_arg(p: argparse.ArgumentParser) -> None:
@@ -54,11 +57,21 @@ def _add_pdms_arg(p: argparse.ArgumentParser) -> None:
 
 
 def _dataset_options(args) -> dict:
+    import json
+
     opts = {}
     if args.dataset == "synthetic":
         opts["seed"] = args.seed
         if args.scenes is not None:
             opts["scenes"] = args.scenes
+    for item in getattr(args, "dataset_option", []):
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"vatools: --dataset-option expects KEY=VALUE, got {item!r}")
+        try:
+            opts[key] = json.loads(value)
+        except json.JSONDecodeError:
+            opts[key] = value
     return opts
 
 
