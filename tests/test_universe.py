@@ -206,3 +206,13 @@ def test_video_only_run_writes_a_readable_predictions_file(tmp_path):
     assert p.trajectory is None and str(p.video).endswith(".mp4")
     from vatools.video import load_clip
     assert len(load_clip(p.video)) == 8
+
+
+def test_shipped_ablation_checkpoint_and_labels():
+    novid = UniverseModel(checkpoint="demo-novid")
+    assert novid.config.lambda_vid == 0 and novid.label == "UNIVERSE (w.o. video co-training)"
+    assert UniverseModel().label == "UNIVERSE" and UniverseModel().checkpoint_sha256
+    assert UniverseModel(UniverseConfig.preset("tiny-test", mask="full", variant="two_dit")).label == \
+        "UNIVERSE (w.o. mask, Two-DiT)"
+    with pytest.raises(FileNotFoundError):
+        UniverseModel(checkpoint="no-such-file.safetensors")

@@ -340,20 +340,24 @@ def _demo_universe(out: Path, args, gt_video) -> None:
 
     runs = []
     try:
-        for model, mode in (("constant_velocity", "trajectory"), ("universe", "trajectory"), ("universe", "joint")):
-            r = evaluate(model, "synthetic", split="test", mode=mode, out=out / f"{model}_{mode}_test",
+        for model, checkpoint, mode, folder in (
+                ("constant_velocity", None, "trajectory", "constant_velocity_trajectory_test"),
+                ("universe", None, "trajectory", "universe_trajectory_test"),
+                ("universe", "demo-novid", "trajectory", "universe_novid_trajectory_test"),
+                ("universe", None, "joint", "universe_joint_test")):
+            r = evaluate(model, "synthetic", split="test", mode=mode, out=out / folder, checkpoint=checkpoint,
                          dataset_options={"scenes": args.scenes, "seed": args.seed}, video_quality=False,
                          consistency_max_samples=args.consistency_samples, overwrite=True)
             runs.append((run_label(r.summary), r.summary))
     except ImportError as exc:
         print(f"UNIVERSE skipped: {exc}")
         return
-    print(f"UNIVERSE (demo checkpoint, trained on the train split) on the {runs[0][1]['dataset']['num_samples']} "
-          "test samples:")
-    text = render_table(build_table(runs[:2], "planning"), "md")
-    consistency = render_table(build_table([("GT video (reference)", gt_video.summary), runs[2]], "consistency"),
+    print("UNIVERSE (the shipped checkpoints, trained on the train split) on the "
+          f"{runs[0][1]['dataset']['num_samples']} test samples:")
+    text = render_table(build_table(runs[:3], "planning"), "md")
+    consistency = render_table(build_table([("GT video (reference)", gt_video.summary), runs[3]], "consistency"),
                                "md")
-    efficiency = render_table(build_table(runs[1:], "efficiency"), "md")
+    efficiency = render_table(build_table([runs[1], runs[3]], "efficiency"), "md")
     print(text + "\n" + consistency + "\n" + efficiency, end="")
     from .atomic import atomic_write
     atomic_write(out / "universe_tables.md", "## planning (test split)\n\n" + text + "\n## consistency\n\n" +
@@ -376,7 +380,7 @@ def _write_demo_tables(out: Path, runs) -> None:
     atomic_write(out / "tables.md", "\n".join(parts))
     links = "".join(f'<li><a href="{html.escape(m)}/report.html">{html.escape(m)}</a></li>'
                     for m in [*(label for label, _ in runs), "ground_truth_video", "constant_velocity_trajectory_test",
-                              "universe_trajectory_test", "universe_joint_test"])
+                              "universe_trajectory_test", "universe_novid_trajectory_test", "universe_joint_test"])
     atomic_write(out / "index.html", "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
                  "<title>vatools demo</title></head><body><h1>vatools demo</h1>"
                  f"<p><a href=\"tables.md\">paper tables</a></p><ul>{links}</ul></body></html>\n")
@@ -576,7 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_planning_arg(p)
     _add_pdms_arg(p)
     p.add_argument("--metrics", default=None,
-                   help=f"comma-separated metric families to score (default all that apply): {', '.join(METRIC_FAMILIES)}")
+                   help="comma-separated metric families to score (default all that apply): "
+                        f"{', '.join(METRIC_FAMILIES)}")
     _add_scale_args(p)
     p.add_argument("--out", default=None, help="run directory to write (an unfinished one is resumed)")
     p.add_argument("--overwrite", action="store_true", help="replace a finished (or unfinished) run in --out")

@@ -59,7 +59,12 @@ def _model_info(model, checkpoint=None) -> dict:
     for row in registry.models.info():
         if row.name == info["name"]:
             info["distribution"], info["version"] = row.distribution, row.version
-    if checkpoint is not None and os.path.isfile(checkpoint):
+    if getattr(model, "label", None):
+        info["label"] = model.label
+    if getattr(model, "checkpoint_sha256", None):
+        info["checkpoint"] = getattr(model, "checkpoint", info["checkpoint"])
+        info["checkpoint_sha256"] = model.checkpoint_sha256
+    elif checkpoint is not None and os.path.isfile(checkpoint):
         from .results import file_sha256
 
         info["checkpoint_sha256"] = file_sha256(checkpoint)

@@ -61,7 +61,7 @@ class PaperTable:
 
 
 def run_label(summary: dict) -> str:
-    label = summary["model"]["name"]
+    label = summary["model"].get("label") or summary["model"]["name"]
     mode = summary.get("config", {}).get("mode")
     return label if mode in (None, "trajectory") else f"{label} ({mode})"
 

@@ -292,9 +292,11 @@ def write_bench2drive(scenes: list[Scene], out, *, camera=None, render: bool = T
             x, y, yaw = scene.ego_poses[tick]
             ego2world_lh = _lh(_pose_matrix(x, y, yaw))
             ego2world_lh[2, 3] = 0.0
-            boxes = [{"class": "ego_vehicle", "id": 0, "location": [x, -y, 0.0], "rotation": [0.0, 0.0, -np.degrees(yaw)],
-                      "center": [x, -y, 0.8], "extent": [EGO_LENGTH_M / 2, EGO_WIDTH_M / 2, 0.8], "world2ego": np.linalg.inv(ego2world_lh).tolist(),
-                      "speed": float(scene.ego_speed[tick]), "state": "dynamic"}]
+            boxes = [{"class": "ego_vehicle", "id": 0, "location": [x, -y, 0.0],
+                      "rotation": [0.0, 0.0, -np.degrees(yaw)], "center": [x, -y, 0.8],
+                      "extent": [EGO_LENGTH_M / 2, EGO_WIDTH_M / 2, 0.8],
+                      "world2ego": np.linalg.inv(ego2world_lh).tolist(), "speed": float(scene.ego_speed[tick]),
+                      "state": "dynamic"}]
             for a in scene.agents:
                 ax_, ay_, ayaw = a.poses[tick]
                 if np.hypot(ax_ - x, ay_ - y) > agent_range_m:

@@ -21,20 +21,23 @@ __all__ = ["UniverseConfig", "UniverseModel", "Universe", "PRESETS"]
 
 class UniverseModel:
     """``UniverseModel(config)`` builds a randomly initialised model of a config (architecture checks);
-    ``UniverseModel(checkpoint=PATH)`` loads trained weights; with neither, the demo checkpoint shipped with
-    vatools is loaded (its sha256 is checked). ``predict(samples, mode, steps, seed)`` follows the plugin
-    protocol; the same seed gives the same predictions in any process and any batching."""
+    ``UniverseModel(checkpoint=PATH)`` loads trained weights, and ``checkpoint="demo-novid"`` (or ``"demo"``) a
+    checkpoint shipped with vatools; with neither, the ``demo`` checkpoint is loaded. Shipped checkpoints are
+    sha256-checked. ``predict(samples, mode, steps, seed)`` follows the plugin protocol; the same seed gives
+    the same predictions in any process."""
 
     name = "universe"
     modes = MODES
 
     def __init__(self, config: UniverseConfig | str | None = None, *, checkpoint=None, steps: int | None = None,
                  seed: int = 0, batch_size: int = 32, **overrides):
-        from .checkpoint import demo_checkpoint, load_checkpoint
+        from .checkpoint import SHIPPED, load_checkpoint, shipped_checkpoint
 
         self.checkpoint_sha256 = None
         if checkpoint is None and config is None:
-            path, record = demo_checkpoint()
+            checkpoint = "demo"
+        if checkpoint in SHIPPED:
+            path, record = shipped_checkpoint(checkpoint)
             self.model, self.info = load_checkpoint(path, sha256=record["sha256"])
             self.checkpoint, self.checkpoint_sha256 = str(path), record["sha256"]
         elif checkpoint is not None:
@@ -46,6 +49,12 @@ class UniverseModel:
             cfg = UniverseConfig.preset(config, **overrides) if isinstance(config, str) else config
             self.model, self.info, self.checkpoint = Universe(cfg).eval(), {}, None
         self.steps, self.seed, self.batch_size = steps, seed, batch_size
+        cfg = self.model.cfg
+        ablations = [text for cond, text in ((cfg.mask == "full", "w.o. mask"), (cfg.mask == "va_open", "V-A open"),
+                                             (cfg.lambda_vid == 0, "w.o. video co-training"),
+                                             (cfg.variant == "two_dit", "Two-DiT")) if cond]
+        #: the name tables print: the paper's ablation names for variants
+        self.label = "UNIVERSE" + (f" ({', '.join(ablations)})" if ablations else "")
 
     @property
     def config(self) -> UniverseConfig:

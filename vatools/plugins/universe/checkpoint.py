@@ -14,7 +14,6 @@ from .config import UniverseConfig
 from .model import Universe
 
 FORMAT = "vatools-universe-1"
-DEMO_NAME = "universe-demo"
 
 
 def file_sha256(path) -> str:
@@ -65,8 +64,14 @@ def load_checkpoint(path, sha256: str | None = None) -> tuple[Universe, dict]:
     return model, json.loads(meta.get("info", "{}"))
 
 
-def demo_checkpoint() -> tuple[Path, dict]:
-    """The small checkpoint shipped with vatools (trained on the synthetic benchmark) and its record."""
+SHIPPED = ("demo", "demo-novid")
+
+
+def shipped_checkpoint(name: str = "demo") -> tuple[Path, dict]:
+    """A checkpoint shipped with vatools (trained on the synthetic benchmark's train split) and its record:
+    ``demo`` (UNIVERSE) or ``demo-novid`` (its ablation without video co-training)."""
+    if name not in SHIPPED:
+        raise ValueError(f"no shipped UNIVERSE checkpoint {name!r}; shipped: {SHIPPED}")
     folder = resources.files("vatools.plugins.universe").joinpath("checkpoints")
-    record = json.loads(folder.joinpath(f"{DEMO_NAME}.json").read_text())
-    return Path(str(folder.joinpath(f"{DEMO_NAME}.safetensors"))), record
+    record = json.loads(folder.joinpath(f"universe-{name}.json").read_text())
+    return Path(str(folder.joinpath(f"universe-{name}.safetensors"))), record

@@ -9,7 +9,7 @@ ego-velocity token, ``V`` = the noisy future video latents (``fut_latent_frames`
 Presets: ``tiny-test`` (CI: d 256, 81/80/8 tokens), ``tiny-balanced`` (d 768, 209/208/8 tokens: the 5B
 model's attention-vs-linear balance, for the speed ratios), ``wan22-5b`` (the real Wan2.2-TI2V-5B geometry,
 781/780/8 tokens) and ``demo`` (the small model shipped as the demo checkpoint, trained on the synthetic
-benchmark in minutes on CPU).
+benchmark in minutes on CPU) with its ``demo-novid`` ablation (``lambda_vid = 0``).
 """
 
 from __future__ import annotations
@@ -106,3 +106,5 @@ PRESETS = {
     "demo": UniverseConfig(name="demo", dim=128, heads=4, layers=3, ffn=512, latent_channels=8, latent_hw=(8, 14),
                            text_len=8, text_dim=32, image_hw=(128, 224)),
 }
+# the "w.o. video co-training" ablation of the demo model: the same network trained without video tokens
+PRESETS["demo-novid"] = dataclasses.replace(PRESETS["demo"], name="demo-novid", lambda_vid=0.0)

@@ -2,8 +2,8 @@
 
 Recipe (paper defaults; a preset may change them, see :data:`TRAIN_PRESETS`): AdamW lr 1e-4, weight decay
 0.01, linear warm-up from 1e-3 of the base rate over ``warmup_steps`` then constant, EMA 0.999 of the weights
-with the usual warm-up ``min(0.999, (1 + step) / (10 + step))`` (the EMA weights are what the checkpoint stores), gradient accumulation, bf16 autocast where the device has
-it (CUDA; ``bf16=True`` forces it on CPU). The codec's PCA basis is fitted first on training frames. Every
+with the usual warm-up ``min(0.999, (1 + step) / (10 + step))`` (the EMA weights are what the checkpoint
+stores), gradient accumulation, bf16 autocast where the device has it (CUDA; ``bf16=True`` forces it on CPU). The codec's PCA basis is fitted first on training frames. Every
 ``save_every`` steps the training state (model, EMA, optimiser, schedule, step, RNG) goes to
 ``train_state.pt``, from which ``resume=True`` continues; it is loaded with ``weights_only=True``.
 """
@@ -50,6 +50,7 @@ TRAIN_PRESETS = {
     "tiny-balanced": TrainConfig(),
     "wan22-5b": TrainConfig(batch_size=1, accum=8, warmup_steps=1000),
     "demo": TrainConfig(steps=700, batch_size=32, lr=1e-3, warmup_steps=100),
+    "demo-novid": TrainConfig(steps=700, batch_size=32, lr=1e-3, warmup_steps=100),
 }
 
 
