@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write, atomic_write_json
-from ..frames import global_to_ego_poses, wrap_angle
-from .pdms_scenes import navsim_type, scene_map
+from ..frames import global_to_ego_poses
+from .pdms_scenes import agent_velocity, ego_initial_state, navsim_type, scene_map
 from .samples import default_camera, route_command
-from .world import EGO_LENGTH_M, EGO_WIDTH_M, TICK_DT_S, TICKS_PER_KEYFRAME, Scene
+from .world import EGO_LENGTH_M, EGO_WIDTH_M, TICKS_PER_KEYFRAME, Scene
 
 def _token(*parts, n: int = 32) -> str:
     return hashlib.sha1("/".join(map(str, parts)).encode()).hexdigest()[:n]
@@ -76,11 +76,6 @@ def _render(scene: Scene, camera, ticks, render: bool) -> dict:
 def _write_bytes(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(data)
-
-
-def _velocity(agent, tick: int) -> np.ndarray:
-    prev, nxt = max(tick - 1, 0), min(tick + 1, len(agent.poses) - 1)
-    return (agent.poses[nxt, :2] - agent.poses[prev, :2]) / ((nxt - prev) * TICK_DT_S)
 
 
 # ------------------------------------------------------------------------------------------------ nuScenes
@@ -200,11 +195,7 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
         frames = []
         polygons, route = scene_map(scene)
         for i, (k, tick, tok) in enumerate(zip(keyframes, ticks, tokens)):
-            x, y, yaw = scene.ego_poses[tick]
-            prev, nxt = max(tick - 1, 0), min(tick + 1, len(scene.ego_poses) - 1)
-            v = float(scene.ego_speed[tick])
-            ax = float(scene.ego_speed[nxt] - scene.ego_speed[prev]) / ((nxt - prev) * TICK_DT_S)
-            ay = v * float(wrap_angle(scene.ego_poses[nxt, 2] - scene.ego_poses[prev, 2])) / ((nxt - prev) * TICK_DT_S)
+            x, y, yaw, v, _, ax, ay = ego_initial_state(scene, tick)
             ego2global = np.eye(4)
             ego2global[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
             ego2global[:3, 3] = (x, y, 0.0)
@@ -218,7 +209,7 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
                 rel = global_to_ego_poses(a.poses[tick], (x, y, yaw))
                 # NAVSIM's heading is box yaw - ego yaw, not wrapped
                 boxes[j] = (rel[0], rel[1], a.height / 2, a.length, a.width, a.height, a.poses[tick, 2] - yaw)
-                gv = _velocity(a, tick)
+                gv = agent_velocity(a, tick)
                 vel[j, :2] = (np.cos(-yaw) * gv[0] - np.sin(-yaw) * gv[1], np.sin(-yaw) * gv[0] + np.cos(-yaw) * gv[1])
             data_path = f"{log}/{NAVSIM_CAMERA}/{tok}.jpg"
             if tick in images:
@@ -307,7 +298,7 @@ def write_bench2drive(scenes: list[Scene], out, *, camera=None, render: bool = T
                               "location": [ax_, -ay_, 0.0], "rotation": [0.0, 0.0, -float(np.degrees(ayaw))],
                               "center": [ax_, -ay_, a.height / 2], "extent": [a.length / 2, a.width / 2, a.height / 2],
                               "world2vehicle": np.linalg.inv(_lh(_pose_matrix(ax_, ay_, ayaw))).tolist(),
-                              "speed": float(np.hypot(*_velocity(a, tick))), "state": "dynamic",
+                              "speed": float(np.hypot(*agent_velocity(a, tick))), "state": "dynamic",
                               "distance": float(np.hypot(ax_ - x, ay_ - y))})
             cmd = route_command(scene, tick)
             anno = {"x": float(x), "y": float(-y), "theta": float(np.pi / 2 - yaw), "speed": float(scene.ego_speed[tick]),

@@ -36,12 +36,16 @@ def navsim_type(category: str) -> str:
     return "generic_object"
 
 
+def agent_velocity(agent, tick: int) -> np.ndarray:
+    """Global ``(vx, vy)`` of an agent at ``tick``: centred difference of its poses (one-sided at the ends)."""
+    prev, nxt = max(tick - 1, 0), min(tick + 1, len(agent.poses) - 1)
+    return (agent.poses[nxt, :2] - agent.poses[prev, :2]) / ((nxt - prev) * TICK_DT_S)
+
+
 def _agent_frame(scene: Scene, tick: int) -> AgentFrame:
-    prev = max(tick - 1, 0)
-    nxt = min(tick + 1, len(scene.ego_poses) - 1)
     agents = scene.agents
     pose = np.array([a.poses[tick] for a in agents]).reshape(-1, 3)
-    vel = np.array([(a.poses[nxt, :2] - a.poses[prev, :2]) / ((nxt - prev) * TICK_DT_S) for a in agents]).reshape(-1, 2)
+    vel = np.array([agent_velocity(a, tick) for a in agents]).reshape(-1, 2)
     return AgentFrame(
         track_ids=np.array([a.track_id for a in agents], dtype=object),
         types=np.array([navsim_type(a.category) for a in agents], dtype=object),
@@ -50,7 +54,8 @@ def _agent_frame(scene: Scene, tick: int) -> AgentFrame:
         vx=vel[:, 0], vy=vel[:, 1])
 
 
-def _initial_state(scene: Scene, tick: int) -> np.ndarray:
+def ego_initial_state(scene: Scene, tick: int) -> np.ndarray:
+    """NAVSIM's 7-vector of the ego at ``tick``: rear-axle x, y, yaw, then vx, vy, ax, ay (ego frame)."""
     prev, nxt = max(tick - 1, 0), min(tick + 1, len(scene.ego_poses) - 1)
     dt = (nxt - prev) * TICK_DT_S
     v = float(scene.ego_speed[tick])
@@ -89,7 +94,7 @@ def pdm_scenes(scene: Scene) -> dict[str, PDMScene]:
             break
         frames = [_agent_frame(scene, tick + j * TICKS_PER_KEYFRAME) for j in range(AGENT_FRAMES)]
         token = f"{scene.name}-k{k:02d}"
-        out[token] = PDMScene(token=token, initial_state=_initial_state(scene, tick), agents=frames,
+        out[token] = PDMScene(token=token, initial_state=ego_initial_state(scene, tick), agents=frames,
                               map_polygons=polygons, route_lane_ids=route, centerline=scene.route.xy,
                               speed_limit_mps=scene.speed_limit_mps)
     return out
