@@ -76,7 +76,7 @@ def _dataset_options(args) -> dict:
 
 
 def _print_summary(result) -> None:
-    from .tables import markdown_table
+    from .tables import build_table, markdown_table, render_table, run_label
 
     planning = result.summary["protocols"]["planning"]
     if "L2@1s" in result.summary["metrics"]:
@@ -93,8 +93,7 @@ def _print_summary(result) -> None:
     if "pdms" in result.summary["metrics"]:
         print(f"NAVSIM PDMS, protocol {result.summary['metrics']['pdms']['protocol']!r} "
               f"({result.summary['metrics']['pdms']['n']} scenes); sub-scores are means of per-scene values")
-        print(markdown_table(["model", *PDMS_COLUMNS], pdms_rows([(result.summary["model"]["name"],
-                                                                  result.summary)]), digits=3))
+        print(render_table(build_table([(run_label(result.summary), result.summary)], "navsim"), "md"), end="")
     if result.out_dir is not None:
         print(f"run directory: {result.out_dir}")
 
@@ -173,17 +172,6 @@ def planning_rows(runs) -> list[list]:
         rows.append([label, *[None if m[c]["value"] is None else m[c]["value"] * (100 if c.startswith("Col") else 1)
                               for c in PLANNING_COLUMNS]])
     return rows
-
-
-PDMS_COLUMNS = ("NC", "DAC", "TTC", "C", "EP", "PDMS")
-_PDMS_KEYS = ("pdms/no_at_fault_collisions", "pdms/drivable_area_compliance", "pdms/time_to_collision_within_bound",
-              "pdms/comfort", "pdms/ego_progress", "pdms")
-
-
-def pdms_rows(runs) -> list[list]:
-    """Table rows of PDMS and its sub-scores (NAVSIM's column order in papers)."""
-    return [[label, *[summary["metrics"][k]["value"] if k in summary["metrics"] else None for k in _PDMS_KEYS]]
-            for label, summary in runs]
 
 
 def _runs(run_dirs) -> list[tuple[str, dict]]:
@@ -287,7 +275,7 @@ def cmd_pdms_aggregate(args) -> int:
 def cmd_demo(args) -> int:
     from .registry import open_dataset
     from .runner import evaluate
-    from .tables import markdown_table
+    from .tables import build_table, markdown_table, render_table
 
     out = Path(args.out)
     started = time.perf_counter()
@@ -306,7 +294,7 @@ def cmd_demo(args) -> int:
     if "pdms" in summary["metrics"]:
         print(f"NAVSIM PDMS, protocol {summary['metrics']['pdms']['protocol']!r}, on the "
               f"{summary['metrics']['pdms']['n']} samples with 5 s of future; PDM-Closed reference re-implemented")
-        print(markdown_table(["model", *PDMS_COLUMNS], pdms_rows(runs), digits=3))
+        print(render_table(build_table(runs, "navsim"), "md"), end="")
     _write_demo_tables(out, runs)
     # the GT-reference row of the video-action consistency table: VO on the GT future video vs the GT trajectory
     ref = evaluate("ground_truth", "synthetic", split="test", mode="joint", out=out / "ground_truth_video",
