@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from vatools.metrics import pdms
-from vatools.metrics.pdms_reference import pdm_closed_reference
+from vatools.metrics.pdms.reference import pdm_closed_reference
 from vatools.synthetic.pdms_scenes import pdm_scenes
 from vatools.synthetic.samples import scene_samples
 from vatools.synthetic.world import make_scene

@@ -29,11 +29,12 @@ import enum
 from typing import NamedTuple
 
 import numpy as np
+from vatools.metrics.errors import MetricError
 
 REL_TOL = 1e-12
 
 
-class AlignmentError(ValueError):
+class AlignmentError(MetricError):
     """Inputs that cannot be aligned at all (shape mismatch, non-finite values, no points)."""
 
 
@@ -68,7 +69,7 @@ class Alignment(str, enum.Enum):
         try:
             return cls(aliases.get(str(value), str(value)))
         except ValueError:
-            raise ValueError(f"unknown alignment {value!r}; expected one of {[a.value for a in cls]} "
+            raise MetricError(f"unknown alignment {value!r}; expected one of {[a.value for a in cls]} "
                              "(or sim2/sim3/se2/se3)") from None
 
 

@@ -25,12 +25,13 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from vatools.metrics import exact_sum
+from vatools.metrics import exact_sum, protocols
 
 from .align import AlignFlag, Alignment, apply, fit, rotation_angle
+from vatools.metrics.errors import MetricError
 
-#: protocol name -> alignment
-PROTOCOLS = {"consistency_sim2": "sim", "consistency_origin": "scale_only"}
+#: protocol name -> alignment (``protocols/consistency/<name>.json``), the default first
+PROTOCOLS = {name: protocols.load("consistency", name)["alignment"] for name in protocols.names("consistency")}
 
 
 @dataclass
@@ -63,10 +64,10 @@ def consistency_error(vo_xy, ref_xy, alignment="sim2", valid=None) -> Consistenc
         vo, ref = vo[None], ref[None]
         valid = None if valid is None else np.asarray(valid)[None]
     if vo.shape != ref.shape or vo.ndim != 3 or vo.shape[-1] != 2:
-        raise ValueError(f"vo_xy {vo.shape} and ref_xy {ref.shape} must both be (N, T, 2)")
+        raise MetricError(f"vo_xy {vo.shape} and ref_xy {ref.shape} must both be (N, T, 2)")
     w = np.ones(vo.shape[:2]) if valid is None else np.asarray(valid, bool).astype(np.float64)
     if w.shape != vo.shape[:2]:
-        raise ValueError(f"valid {w.shape} must have shape {vo.shape[:2]}")
+        raise MetricError(f"valid {w.shape} must have shape {vo.shape[:2]}")
     a = Alignment.parse(alignment)
     r = fit(vo, ref, a, weights=w)
     aligned = apply(np.where(w[..., None] > 0, vo, 0.0), r.s, r.R, r.t)
@@ -85,6 +86,8 @@ class ConsistencyAccumulator:
     name = "consistency"
     unit = "m"
     higher_is_better = False
+    #: (unit, higher_is_better) by metric-key prefix
+    METRIC_INFO = {"consistency": ("m", False)}
 
     def __init__(self, alignment="sim2"):
         self.alignment = Alignment.parse(alignment).value
@@ -105,7 +108,7 @@ class ConsistencyAccumulator:
 
     def merge(self, other: "ConsistencyAccumulator") -> "ConsistencyAccumulator":
         if other.alignment != self.alignment:
-            raise ValueError("cannot merge consistency accumulators of different alignments")
+            raise MetricError("cannot merge consistency accumulators of different alignments")
         self.sum += other.sum
         self.count += other.count
         self.excluded += other.excluded

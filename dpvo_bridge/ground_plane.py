@@ -13,13 +13,14 @@ translation, metres) cannot be removed on the VO side. It is added on the refere
 from __future__ import annotations
 
 import numpy as np
+from vatools.metrics.errors import MetricError
 
 
 def camera_track_on_ground(T_wc, cam_to_ego) -> np.ndarray:
     """``(N, 4, 4)`` camera-to-world poses (index 0 = current frame) -> ``(N - 1, 2)`` future ground points."""
     T_wc = np.asarray(T_wc, np.float64)
     if T_wc.ndim != 3 or T_wc.shape[1:] != (4, 4) or len(T_wc) < 2:
-        raise ValueError(f"T_wc: expected (N >= 2, 4, 4) camera-to-world poses, got {T_wc.shape}")
+        raise MetricError(f"T_wc: expected (N >= 2, 4, 4) camera-to-world poses, got {T_wc.shape}")
     R_ec = np.asarray(cam_to_ego, np.float64)[:3, :3]
     centres = T_wc[:, :3, 3]
     R_c0w = T_wc[0, :3, :3].T

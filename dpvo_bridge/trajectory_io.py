@@ -11,6 +11,7 @@ import tempfile
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from vatools.metrics.errors import MetricError
 
 
 def _write_text(path, text: str) -> None:
@@ -35,16 +36,16 @@ def _rows(path, ncols: int, what: str) -> np.ndarray:
                 continue
             parts = line.replace(",", " ").split()
             if len(parts) != ncols:
-                raise ValueError(f"{path}: line {lineno}: {len(parts)} values, a {what} line has {ncols}")
+                raise MetricError(f"{path}: line {lineno}: {len(parts)} values, a {what} line has {ncols}")
             try:
                 rows.append([float(p) for p in parts])
             except ValueError:
-                raise ValueError(f"{path}: line {lineno}: not a number in {line!r}") from None
+                raise MetricError(f"{path}: line {lineno}: not a number in {line!r}") from None
     if not rows:
-        raise ValueError(f"{path}: no poses")
+        raise MetricError(f"{path}: no poses")
     arr = np.asarray(rows)
     if not np.isfinite(arr).all():
-        raise ValueError(f"{path}: non-finite values")
+        raise MetricError(f"{path}: non-finite values")
     return arr
 
 

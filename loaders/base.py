@@ -4,17 +4,39 @@ Subclasses provide ``_all_tokens()`` and ``_load(token)``. ``get`` raises
 :class:`vatools.errors.DatasetError` naming the token for an unknown token, and for missing or corrupt
 files; iteration with ``on_error="skip"`` skips such samples and records each one in ``failures`` (token,
 file and reason), so nothing is dropped silently.
+
+Optional capabilities a loader may have, declared as protocols the runner checks with ``isinstance``:
+:class:`SupportsPDMScenes` (``pdm_scene(token)``: the raw PDMS record of a sample, or None) and
+:class:`DeclaresEgoBox` (``ego_box``: the dataset's ego footprint for the ``vatools`` planning preset).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Iterator
+from collections.abc import Mapping
+from typing import Iterator, Protocol, runtime_checkable
 
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 
 ON_ERROR = ("raise", "skip")
+
+
+@runtime_checkable
+class SupportsPDMScenes(Protocol):
+    """A dataset with NAVSIM PDMS inputs: ``pdm_scene(token)`` returns a mapping with the fields of
+    :class:`vatools.metrics.pdms.PDMScene` (global frame; see that class), or None when the sample has no
+    scene (e.g. less than 5 s of future). Loaders return raw records and never import the scorer."""
+
+    def pdm_scene(self, token: str) -> Mapping | None: ...
+
+
+@runtime_checkable
+class DeclaresEgoBox(Protocol):
+    """A dataset that states its ego footprint: ``ego_box = {"length_m", "width_m", "offset_m"}`` (offset:
+    box centre ahead of the trajectory point), or None when it does not know it."""
+
+    ego_box: Mapping | None
 
 
 @dataclass(frozen=True)
@@ -83,7 +105,7 @@ class SampleIndex(ABC):
     def iter_samples(self, tokens=None) -> Iterator:
         """Samples of ``tokens`` (default all); failures are raised or recorded per ``on_error``."""
         if self.on_error not in ON_ERROR:
-            raise ValueError(f"on_error must be one of {ON_ERROR}, got {self.on_error!r}")
+            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {self.on_error!r}")
         for token in self._all_tokens() if tokens is None else tokens:
             try:
                 yield self.get(token)

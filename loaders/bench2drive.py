@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 from vatools.frames import global_to_ego_poses
 from vatools.schema import AgentBoxes, Camera, Sample
 
@@ -68,7 +68,7 @@ class Bench2DriveLoader(SampleIndex):
 
     def __init__(self, root, clips=None, anchor_stride: int = STEP, on_error: str = "raise", verify: str = "exists"):
         if on_error not in ON_ERROR:
-            raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
         root = Path(root)
         self.root = root / "v1" if (root / "v1").is_dir() else root
         self.on_error, self.verify, self.anchor_stride = on_error, verify, int(anchor_stride)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, SampleIndex
@@ -166,9 +166,9 @@ class FolderLoader(SampleIndex):
     def __init__(self, root, split: str | None = None, on_error: str = "raise", verify: str = "header"):
         self.root = Path(root)
         if on_error not in ON_ERROR:
-            raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
         if verify not in VERIFY:
-            raise ValueError(f"verify must be one of {VERIFY}, got {verify!r}")
+            raise ConfigError(f"verify must be one of {VERIFY}, got {verify!r}")
         self.on_error = on_error
         self.verify = verify
         manifest = self.root / MANIFEST
@@ -186,7 +186,7 @@ class FolderLoader(SampleIndex):
         self.ego_box = self.manifest.get("ego")
         self.splits = tuple(self.manifest.get("splits", ()))
         if split is not None and split not in self.splits:
-            raise ValueError(f"unknown split {split!r} of {self.root}; the dataset has {self.splits}")
+            raise ConfigError(f"unknown split {split!r} of {self.root}; the dataset has {self.splits}")
         self.split = split
 
     @cached_property

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 from vatools.frames import compose, global_to_ego_poses
 from vatools.schema import AgentBoxes, Camera, Sample
 
@@ -88,9 +88,9 @@ class NavsimLoader(SampleIndex):
                  frame_interval: int = 1, has_route: bool = True, maps_dir=None, on_error: str = "raise",
                  verify: str = "exists", image_size=(1920, 1080), gap_tolerance_s: float = 0.1):
         if on_error not in ON_ERROR:
-            raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
         if future < TRAJECTORY_POSES:
-            raise ValueError(f"future must be >= {TRAJECTORY_POSES} frames (the 4 s GT trajectory)")
+            raise ConfigError(f"future must be >= {TRAJECTORY_POSES} frames (the 4 s GT trajectory)")
         self.root, self.split = Path(root), split
         self.on_error, self.verify = on_error, verify
         self.history, self.future, self.frame_interval, self.has_route = history, future, frame_interval, has_route
@@ -239,17 +239,19 @@ class NavsimLoader(SampleIndex):
                           track_id=np.array(ids, dtype=object), token=token)
 
     # ------------------------------------------------------------------------------------------ PDMS
-    def pdm_scene(self, token: str):
-        """The PDMS inputs of ``token`` (None when no map record exists for it)."""
-        from vatools.metrics.pdms import AGENT_FRAMES, AgentFrame, PDMScene
+    #: GT frames of a PDMS scene: t = 0 ... 5 s at 2 Hz (NAVSIM's metric cache)
+    PDMS_FRAMES = 11
 
+    def pdm_scene(self, token: str) -> dict | None:
+        """The raw PDMS record of ``token`` (the fields of :class:`vatools.metrics.pdms.PDMScene`, global frame),
+        or None when no map record exists for it or the log ends within 5 s."""
         if self.maps_dir is None:
             return None
         record_path = self.maps_dir / f"{token}.json"
         if not record_path.exists():
             return None
         frames, cur, path = self._scenes[token]
-        if cur + AGENT_FRAMES > len(frames):
+        if cur + self.PDMS_FRAMES > len(frames):
             return None
         try:
             record = json.loads(record_path.read_text())
@@ -262,12 +264,13 @@ class NavsimLoader(SampleIndex):
         ego = self._pose(current, token, path)
         dyn = np.asarray(self._get(current, "ego_dynamic_state", token, path), float)
         agents = []
-        for f in frames[cur:cur + AGENT_FRAMES]:
+        for f in frames[cur:cur + self.PDMS_FRAMES]:
             tracks, names, glob, length, width, gvel = self._global_boxes(f, token, path)
-            agents.append(AgentFrame(np.array(tracks, dtype=object), np.array(names, dtype=object),
-                                     glob[:, 0], glob[:, 1], glob[:, 2], length, width, gvel[:, 0], gvel[:, 1]))
+            agents.append({"track_ids": np.array(tracks, dtype=object), "types": np.array(names, dtype=object),
+                           "x": glob[:, 0], "y": glob[:, 1], "yaw": glob[:, 2], "length": length, "width": width,
+                           "vx": gvel[:, 0], "vy": gvel[:, 1]})
         reference = np.asarray(record["reference"], float) if record.get("reference") is not None else None
-        return PDMScene(token=token, initial_state=np.concatenate([ego, dyn[:4]]), agents=agents,
-                        map_polygons=record["map_polygons"], route_lane_ids=record["route_lane_ids"],
-                        centerline=np.asarray(record["centerline"], float), reference=reference,
-                        speed_limit_mps=record.get("speed_limit_mps"))
+        return {"token": token, "initial_state": np.concatenate([ego, dyn[:4]]), "agents": agents,
+                "map_polygons": record["map_polygons"], "route_lane_ids": record["route_lane_ids"],
+                "centerline": np.asarray(record["centerline"], float), "reference": reference,
+                "speed_limit_mps": record.get("speed_limit_mps")}

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 from vatools.frames import global_to_ego_poses, rotate_points
 from vatools.schema import AgentBoxes, Camera, Sample
 
@@ -99,11 +99,11 @@ class NuScenesLoader(SampleIndex):
                  command: str | None = None, on_error: str = "raise", verify: str = "exists",
                  gap_tolerance_s: float = 0.15):
         if on_error not in ON_ERROR:
-            raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
         if verify not in ("exists", "none"):
-            raise ValueError(f"verify must be 'exists' or 'none', got {verify!r}")
+            raise ConfigError(f"verify must be 'exists' or 'none', got {verify!r}")
         if command not in (None, "gt_future"):
-            raise ValueError(f"command must be None or 'gt_future', got {command!r}")
+            raise ConfigError(f"command must be None or 'gt_future', got {command!r}")
         self.root = Path(root)
         self.version = version
         self.on_error, self.verify, self.command_mode = on_error, verify, command
@@ -112,7 +112,7 @@ class NuScenesLoader(SampleIndex):
         self.tables = self._read_tables()
         if isinstance(split, str):
             if split not in SPLITS:
-                raise ValueError(f"unknown nuScenes split {split!r}; expected one of {SPLITS} or a list of "
+                raise ConfigError(f"unknown nuScenes split {split!r}; expected one of {SPLITS} or a list of "
                                  "scene names")
             self.scene_names = _split_table()[split]
         else:

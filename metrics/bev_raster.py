@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from .errors import MetricError
 
 STYLES = ("stp3", "uniad", "vad", "bevplanner")
 
@@ -88,7 +89,7 @@ def label_vertices(style: str, corners: np.ndarray) -> np.ndarray:
         return np.stack([cell(x_l), cell(y_l)], -1).astype(np.int64)  # grid [y_l, x_l]
     if style == "vad":
         return np.stack([cell(x_l), cell(-y_l)], -1).astype(np.int64)  # drawn through diag(1, -1)
-    raise ValueError(f"unknown raster style {style!r}; expected one of {STYLES}")
+    raise MetricError(f"unknown raster style {style!r}; expected one of {STYLES}")
 
 
 def ego_cells(style: str, xy: np.ndarray, heading: np.ndarray | None, rc: np.ndarray) -> np.ndarray:
@@ -114,7 +115,7 @@ def ego_cells(style: str, xy: np.ndarray, heading: np.ndarray | None, rc: np.nda
         lat = np.trunc(y / g.dx + rot_l)
         rows, cols = lat, fwd  # grid [left, forward]
     else:
-        raise ValueError(f"unknown raster style {style!r}")
+        raise MetricError(f"unknown raster style {style!r}")
     cells = np.stack([rows, cols], -1).astype(np.int64)
     return np.clip(cells, 0, g.size - 1)
 
@@ -136,7 +137,7 @@ def probe_cells(style: str, xy: np.ndarray, *, vad_point_probe_bug: bool = False
     elif style == "bevplanner":
         r, c = (y - g.bx) / g.dx, (x - g.bx) / g.dx
     else:
-        raise ValueError(f"unknown raster style {style!r}")
+        raise MetricError(f"unknown raster style {style!r}")
     inside = (r >= 0) & (r < g.size) & (c >= 0) & (c < g.size)
     cells = np.stack([np.trunc(r), np.trunc(c)], -1)
     cells = np.clip(np.nan_to_num(cells), 0, g.size - 1).astype(np.int64)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from fractions import Fraction
 
 import numpy as np
+from .errors import MetricError
 
 EXPONENT = 1074
 
@@ -20,7 +21,7 @@ def scaled(values) -> int:
     total = 0
     for x in np.asarray(values, np.float64).ravel().tolist():
         if x != x or x in (float("inf"), float("-inf")):
-            raise ValueError("exact sums need finite values")
+            raise MetricError("exact sums need finite values")
         n, d = x.as_integer_ratio()
         total += n << (EXPONENT + 1 - d.bit_length())
     return total

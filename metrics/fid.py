@@ -1,6 +1,7 @@
 """FID features: preprocessing protocols and the Inception feature extractor.
 
-Input contract: ``uint8`` RGB images ``(B, H, W, 3)`` (any size). Protocols (``protocols/fid_*.json``):
+Input contract: ``uint8`` RGB images ``(B, H, W, 3)`` (any size). Protocols (``protocols/fid/*.json``; each
+file's ``resize``, ``size``, ``input_scale`` and ``normalize`` drive :func:`vatools.metrics.resize.preprocess`):
 
 - ``fid_tf1_bilinear`` (default): TF1 bilinear resize to 299², then ``(x - 128) / 128`` — the TF graph's
   own preprocessing, as torch-fidelity and torchmetrics.
@@ -15,48 +16,47 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from . import protocols
+from .errors import MetricError
 from .inception import load_fid_inception
-from .protocol_files import load_protocol
-from .resize import resize_bicubic_pil, resize_bilinear_tf1, resize_bilinear_torch
-
-PROTOCOLS = ("fid_tf1_bilinear", "fid_pytorch", "fid_clean")
-SIZE = (299, 299)
+from .resize import check_preprocessing
+from .resize import preprocess as _preprocess
 
 
 def protocol(name: str) -> dict:
-    return load_protocol(name, PROTOCOLS, "FID")
+    """The record of FID protocol ``name`` (checked to name implemented preprocessing steps)."""
+    record = protocols.load("fid", name)
+    check_preprocessing(record)
+    return record
 
 
 def check_uint8_images(images) -> torch.Tensor:
     arr = images if isinstance(images, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(images))
     if arr.dtype != torch.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
-        raise ValueError(f"images must be uint8 (B, H, W, 3) RGB, got {arr.dtype} {tuple(arr.shape)}")
+        raise MetricError(f"images must be uint8 (B, H, W, 3) RGB, got {arr.dtype} {tuple(arr.shape)}")
     return arr
 
 
 def preprocess(images, protocol_name: str = "fid_tf1_bilinear") -> torch.Tensor:
-    """``uint8 (B, H, W, 3)`` -> float ``(B, 3, 299, 299)`` network input under ``protocol_name``."""
-    x = check_uint8_images(images).permute(0, 3, 1, 2).float()
-    if protocol_name == "fid_tf1_bilinear":
-        return (resize_bilinear_tf1(x, SIZE) - 128.0) / 128.0
-    if protocol_name == "fid_pytorch":
-        return 2.0 * resize_bilinear_torch(x / 255.0, SIZE) - 1.0
-    if protocol_name == "fid_clean":
-        return (resize_bicubic_pil(x, SIZE) - 128.0) / 128.0
-    raise ValueError(f"unknown FID protocol {protocol_name!r}; expected one of {PROTOCOLS}")
+    """``uint8 (B, H, W, 3)`` -> float ``(B, 3, H', W')`` network input under ``protocol_name``."""
+    return _preprocess(check_uint8_images(images).permute(0, 3, 1, 2).float(), protocol(protocol_name))
 
 
 class InceptionFeatures:
-    """2048-d FID features of uint8 images, in batches, on ``device``."""
+    """2048-d FID features of uint8 images, in batches, on ``device``; ``protocol`` and ``weights_sha256``
+    identify the features (:meth:`identity` is what :class:`~vatools.metrics.frechet.GaussianStats` carries)."""
 
     def __init__(self, state_dict: dict, *, protocol_name: str = "fid_tf1_bilinear", device: str = "cpu",
                  batch_size: int = 32, weights_sha256: str | None = None):
-        protocol(protocol_name)
+        self.record = protocol(protocol_name)
         self.protocol = protocol_name
         self.device = device
         self.batch_size = batch_size
         self.weights_sha256 = weights_sha256
         self.net = load_fid_inception(state_dict).to(device)
+
+    def identity(self) -> dict:
+        return {**protocols.identity(self.record), "weights_sha256": self.weights_sha256}
 
     @torch.no_grad()
     def __call__(self, images) -> np.ndarray:

@@ -19,39 +19,65 @@ import warnings
 
 import numpy as np
 
+from .errors import MetricError, ProtocolMismatchError
+
 
 class GaussianStats:
     """Streaming mean and covariance of feature vectors (float64); ``update``, ``merge``, ``save``/``load``.
 
     Args:
-        protocol: free-form metadata saved with the statistics (protocol name, weights hash, …).
+        dim: the feature dimension (default: fixed by the first ``update``).
+        protocol: what the features are: ``name`` and ``version`` of the FID/FVD protocol and the feature
+            network's ``weights_sha256`` (the identity :meth:`merge`, :func:`frechet_distance` and :func:`kid`
+            compare), plus free-form metadata saved with the statistics (dataset, split, …).
+        keep_features: also keep every feature row (what :func:`kid` needs; memory grows with n).
     """
 
-    def __init__(self, dim: int | None = None, *, protocol: dict | None = None):
+    name = "gaussian_stats"
+    #: (unit, higher_is_better) of the distances computed from these statistics
+    METRIC_INFO = {"fid": (None, False), "fvd": (None, False), "kid": (None, False)}
+
+    def __init__(self, dim: int | None = None, *, protocol: dict | None = None, keep_features: bool = False):
         self.n = 0
         self.dim = dim
         self.mean = None if dim is None else np.zeros(dim)
         self.m2 = None if dim is None else np.zeros((dim, dim))
         self.protocol = dict(protocol or {})
+        self.keep_features = bool(keep_features)
+        self._rows: list[np.ndarray] = []
 
     def _init(self, dim: int) -> None:
         self.dim = dim
         self.mean = np.zeros(dim)
         self.m2 = np.zeros((dim, dim))
 
+    @property
+    def identity(self) -> tuple:
+        """``(name, version, weights_sha256)`` of the protocol; statistics combine only with equal identities."""
+        return tuple(self.protocol.get(k) for k in IDENTITY_KEYS)
+
+    @property
+    def features(self) -> np.ndarray:
+        """``(n, d)`` feature rows (only with ``keep_features``)."""
+        if not self.keep_features:
+            raise MetricError("these statistics keep no feature rows (create them with keep_features=True)")
+        return np.concatenate(self._rows) if self._rows else np.zeros((0, self.dim or 0))
+
     def update(self, features) -> "GaussianStats":
         """Add a batch ``(B, d)`` of features."""
         x = np.asarray(features, np.float64)
         if x.ndim != 2:
-            raise ValueError(f"features: expected (B, d), got {x.shape}")
+            raise MetricError(f"features: expected (B, d), got {x.shape}")
         if not np.isfinite(x).all():
-            raise ValueError("features: non-finite values")
+            raise MetricError("features: non-finite values")
         if self.dim is None:
             self._init(x.shape[1])
         if x.shape[1] != self.dim:
-            raise ValueError(f"features: dimension {x.shape[1]}, the statistics have {self.dim}")
+            raise MetricError(f"features: dimension {x.shape[1]}, the statistics have {self.dim}")
         if len(x) == 0:
             return self
+        if self.keep_features:
+            self._rows.append(x.copy())
         other = GaussianStats(self.dim)
         other.n = len(x)
         other.mean = x.mean(0)
@@ -73,23 +99,50 @@ class GaussianStats:
         return self
 
     def merge(self, other: "GaussianStats") -> "GaussianStats":
-        """Merge ``other`` into these statistics in place; returns ``self``."""
+        """Merge ``other`` into these statistics in place; returns ``self``.
+
+        Raises:
+            ProtocolMismatchError: the two carry different protocols (an empty, unlabelled ``GaussianStats()``
+                takes the other's).
+        """
+        if other.n == 0 and other.dim is None and not other.protocol:
+            return self
+        if self.n == 0 and self.dim is None and not self.protocol:
+            self.protocol = dict(other.protocol)
+        check_same_protocol(self, other, "merge")
         if other.dim is None:
             return self
         if self.dim is None:
             self._init(other.dim)
         if other.dim != self.dim:
-            raise ValueError(f"cannot merge statistics of dimension {other.dim} into {self.dim}")
+            raise MetricError(f"cannot merge statistics of dimension {other.dim} into {self.dim}")
+        if self.keep_features:
+            self._rows.append(other.features)
         return self._merge_moments(other)
 
     @property
     def cov(self) -> np.ndarray:
         if self.n < 2:
-            raise ValueError(f"a covariance needs at least 2 samples, have {self.n}")
+            raise MetricError(f"a covariance needs at least 2 samples, have {self.n}")
         return self.m2 / (self.n - 1)
 
     def state_dict(self) -> dict:
-        return {"n": self.n, "mean": self.mean, "m2": self.m2, "protocol": self.protocol}
+        state = {"n": self.n, "dim": self.dim, "mean": self.mean, "m2": self.m2, "protocol": dict(self.protocol),
+                 "keep_features": self.keep_features}
+        if self.keep_features:
+            state["features"] = self.features
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` (arrays or the nested lists JSON turns them into)."""
+        dim = state.get("dim")
+        self.__init__(dim, protocol=state.get("protocol"), keep_features=state.get("keep_features", False))
+        self.n = int(state["n"])
+        if dim is not None:
+            self.mean = np.asarray(state["mean"], np.float64).reshape(dim)
+            self.m2 = np.asarray(state["m2"], np.float64).reshape(dim, dim)
+        if self.keep_features and self.n:
+            self._rows = [np.asarray(state["features"], np.float64).reshape(self.n, dim)]
 
     def save(self, path) -> None:
         """Write ``n``, ``mean``, ``m2`` and the protocol metadata (JSON) to an ``.npz`` file, atomically."""
@@ -97,7 +150,7 @@ class GaussianStats:
         import tempfile
 
         if self.dim is None:
-            raise ValueError("empty statistics: nothing to save")
+            raise MetricError("empty statistics: nothing to save")
         buf = io.BytesIO()
         np.savez(buf, n=np.int64(self.n), mean=self.mean, m2=self.m2,
                  protocol=np.frombuffer(json.dumps(self.protocol, sort_keys=True).encode(), np.uint8))
@@ -112,12 +165,33 @@ class GaussianStats:
         with np.load(path, allow_pickle=False) as z:
             missing = {"n", "mean", "m2"} - set(z.files)
             if missing:
-                raise ValueError(f"{path}: not a vatools statistics file (missing {sorted(missing)})")
+                raise MetricError(f"{path}: not a vatools statistics file (missing {sorted(missing)})")
             out = cls(int(z["mean"].shape[0]))
             out.n, out.mean, out.m2 = int(z["n"]), z["mean"].astype(np.float64), z["m2"].astype(np.float64)
             if "protocol" in z.files:
                 out.protocol = json.loads(z["protocol"].tobytes().decode())
         return out
+
+
+#: the protocol keys that identify what statistics describe
+IDENTITY_KEYS = ("name", "version", "weights_sha256")
+
+
+def describe_protocol(protocol: dict) -> str:
+    """``fid_clean v1, weights 1a2b3c4d5e6f…`` (or ``no protocol``) for messages."""
+    if not any(protocol.get(k) is not None for k in IDENTITY_KEYS):
+        return "no protocol"
+    sha = protocol.get("weights_sha256")
+    return (f"{protocol.get('name')} v{protocol.get('version')}"
+            + (f", weights {sha[:12]}…" if sha else ", weights unknown"))
+
+
+def check_same_protocol(a: GaussianStats, b: GaussianStats, action: str) -> None:
+    """Raise :class:`ProtocolMismatchError` naming both when ``a`` and ``b`` describe different features."""
+    if a.identity != b.identity:
+        raise ProtocolMismatchError(f"cannot {action} statistics of {describe_protocol(a.protocol)} with "
+                                    f"statistics of {describe_protocol(b.protocol)}; compute both under one "
+                                    "protocol and one set of weights")
 
 
 def _sqrt_psd(sigma: np.ndarray) -> np.ndarray:
@@ -130,7 +204,7 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2) -> float:
     mu1, mu2 = np.asarray(mu1, np.float64), np.asarray(mu2, np.float64)
     s1, s2 = np.asarray(sigma1, np.float64), np.asarray(sigma2, np.float64)
     if mu1.shape != mu2.shape or s1.shape != s2.shape or s1.shape != (mu1.size, mu1.size):
-        raise ValueError(f"shape mismatch: mu {mu1.shape}/{mu2.shape}, sigma {s1.shape}/{s2.shape}")
+        raise MetricError(f"shape mismatch: mu {mu1.shape}/{mu2.shape}, sigma {s1.shape}/{s2.shape}")
     root1 = _sqrt_psd(s1)
     inner = root1 @ s2 @ root1
     eig = np.linalg.eigvalsh((inner + inner.T) / 2)
@@ -140,7 +214,12 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2) -> float:
 
 
 def frechet_distance(a: GaussianStats, b: GaussianStats) -> float:
-    """Fréchet distance between two :class:`GaussianStats` (warns when n <= d: rank-deficient covariance)."""
+    """Fréchet distance between two :class:`GaussianStats` (warns when n <= d: rank-deficient covariance).
+
+    Raises:
+        ProtocolMismatchError: ``a`` and ``b`` carry different protocols or weights.
+    """
+    check_same_protocol(a, b, "compare")
     for name, s in (("a", a), ("b", b)):
         if s.dim is not None and s.n <= s.dim:
             warnings.warn(f"statistics {name} have n = {s.n} <= d = {s.dim}: the covariance is rank-deficient and "
@@ -149,14 +228,27 @@ def frechet_distance(a: GaussianStats, b: GaussianStats) -> float:
 
 
 def kid(features_a, features_b, *, subsets: int = 100, subset_size: int = 1000, seed: int = 0) -> tuple[float, float]:
-    """Kernel inception distance: unbiased MMD² with the kernel ``(x·y / d + 1)³``, mean and std over subsets."""
+    """Kernel inception distance: unbiased MMD² with the kernel ``(x·y / d + 1)³``, mean and std over subsets.
+
+    ``features_a``/``features_b`` are ``(n, d)`` arrays or :class:`GaussianStats` created with
+    ``keep_features=True`` (whose protocols must match). ``subset_size`` larger than either set is refused:
+    subsets would repeat the whole set and the std would be meaningless.
+    """
+    if isinstance(features_a, GaussianStats) or isinstance(features_b, GaussianStats):
+        if not (isinstance(features_a, GaussianStats) and isinstance(features_b, GaussianStats)):
+            raise MetricError("kid: pass two feature arrays or two GaussianStats, not one of each")
+        check_same_protocol(features_a, features_b, "compare")
+        features_a, features_b = features_a.features, features_b.features
     x = np.asarray(features_a, np.float64)
     y = np.asarray(features_b, np.float64)
     if x.ndim != 2 or y.ndim != 2 or x.shape[1] != y.shape[1]:
-        raise ValueError(f"features must be (n, d) with the same d, got {x.shape} and {y.shape}")
-    m = min(subset_size, len(x), len(y))
+        raise MetricError(f"features must be (n, d) with the same d, got {x.shape} and {y.shape}")
+    m = int(subset_size)
     if m < 2:
-        raise ValueError("KID needs at least 2 samples per set")
+        raise MetricError(f"KID needs subsets of at least 2 samples, got subset_size {subset_size}")
+    if m > len(x) or m > len(y):
+        raise MetricError(f"KID subset_size {m} exceeds the sets ({len(x)} and {len(y)} samples); use "
+                          f"subset_size <= {min(len(x), len(y))}")
     d = x.shape[1]
     rng = np.random.default_rng(seed)
     values = []

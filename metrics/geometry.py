@@ -11,6 +11,7 @@ an edge or a corner do not. ``point_in_box`` is strict in the same way (a point 
 from __future__ import annotations
 
 import numpy as np
+from .errors import MetricError
 
 
 def box_corners(cx, cy, yaw, length, width) -> np.ndarray:
@@ -81,7 +82,7 @@ def headings_from_waypoints(xy, *, min_step_m: float = 1.0, short_step: str = "h
     if short_step == "zero":
         return np.where(short, 0.0, heading)
     if short_step != "hold":
-        raise ValueError(f"short_step must be 'hold' or 'zero', got {short_step!r}")
+        raise MetricError(f"short_step must be 'hold' or 'zero', got {short_step!r}")
     out = np.where(short, np.nan, heading)
     out[:, 0] = np.where(np.isnan(out[:, 0]), 0.0, out[:, 0])
     for k in range(1, out.shape[1]):  # T is small (<= tens of steps): a loop over steps, not samples

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from .errors import MetricError
 
 BN_EPS = 1e-3
 MIXED = {  # end point -> (input channels, [b0, b1a, b1b, b2a, b2b, b3b])
@@ -100,7 +101,7 @@ class I3D(nn.Module):
         x = _max_pool_same(x, (2, 2, 2), (2, 2, 2))
         x = self.Mixed_5c(self.Mixed_5b(x))
         if x.shape[2] < 2:
-            raise ValueError("clip too short for I3D: needs at least 9 frames (16 in the FVD protocol)")
+            raise MetricError("clip too short for I3D: needs at least 9 frames (16 in the FVD protocol)")
         pooled = F.avg_pool3d(x, (2, 7, 7), stride=1)                     # VALID
         logits = self.Logits["Conv3d_0c_1x1"](pooled).mean((2, 3, 4))    # spatial squeeze, temporal mean
         return (logits, pooled.mean((2, 3, 4))) if features else logits

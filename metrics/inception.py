@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+from .errors import MetricError
 
 
 class BasicConv2d(nn.Module):
@@ -217,5 +218,5 @@ def load_fid_inception(state_dict: dict) -> FIDInceptionV3:
     missing = [k for k in missing if not k.endswith("num_batches_tracked")]
     unexpected = [k for k in unexpected if not k.endswith("num_batches_tracked")]
     if missing or unexpected:
-        raise ValueError(f"not an FID Inception state dict: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        raise MetricError(f"not an FID Inception state dict: missing {missing[:5]}, unexpected {unexpected[:5]}")
     return net.eval()

@@ -33,9 +33,9 @@ from typing import Mapping
 
 import numpy as np
 
-from . import bev_raster, exact_sum
+from . import bev_raster, exact_sum, protocols
 from .geometry import boxes_overlap, headings_from_waypoints, point_in_box
-from .protocol_files import load_protocol
+from .errors import MetricError
 
 #: nuScenes category names (v1.0); anything else is an error.
 NUSCENES_CATEGORIES = (
@@ -52,7 +52,7 @@ COLLISION_METHODS = ("exact", "raster")
 INVALID_POLICIES = ("drop", "mask_and_count", "mask_and_exclude")
 COUNTINGS = ("per_step", "average_to_t", "any_to_t")
 AGENT_STEPS = ("per_step", "seen_now", "tracked_from_now")
-PRESETS = ("vatools", "stp3_legacy", "uniad_legacy", "vad_legacy", "bevplanner_legacy")
+PRESETS = protocols.names("planning")
 
 
 @dataclass(frozen=True)
@@ -111,14 +111,14 @@ class PlanningConventions:
                                      ("agent_steps", self.agent_steps, AGENT_STEPS),
                                      ("short_step", self.short_step, ("hold", "zero"))):
             if value not in allowed:
-                raise ValueError(f"PlanningConventions.{name}: {value!r} is not one of {allowed}")
+                raise MetricError(f"PlanningConventions.{name}: {value!r} is not one of {allowed}")
         if self.collision_method == "raster" and self.raster_style not in bev_raster.STYLES:
-            raise ValueError(f"PlanningConventions.raster_style: {self.raster_style!r} is not one of "
+            raise MetricError(f"PlanningConventions.raster_style: {self.raster_style!r} is not one of "
                              f"{bev_raster.STYLES}")
         for h in self.horizons_s:
             k = h / self.dt_s
             if h <= 0 or abs(k - round(k)) > 1e-9:
-                raise ValueError(f"PlanningConventions.horizons_s: {h} s is not a positive multiple of dt_s")
+                raise MetricError(f"PlanningConventions.horizons_s: {h} s is not a positive multiple of dt_s")
 
     @property
     def num_steps(self) -> int:
@@ -139,16 +139,14 @@ class PlanningConventions:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"PlanningConventions: unknown fields {sorted(unknown)}")
+            raise MetricError(f"PlanningConventions: unknown fields {sorted(unknown)}")
         return cls(**d)
 
     @classmethod
     def preset(cls, name: str, **overrides) -> "PlanningConventions":
         """A named preset (``protocols/planning/<name>.json``), optionally with fields overridden."""
-        try:
-            record = load_protocol(name, PRESETS, "planning", subdir="planning")
-        except ValueError:
-            raise ValueError(f"unknown planning preset {name!r}; expected one of {PRESETS}") from None
+        record = protocols.load("planning", name)
+        record.pop("default", None)
         return dataclasses.replace(cls.from_dict(record), **overrides)
 
     def counts_as_obstacle(self, category: str) -> bool:
@@ -191,24 +189,24 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
         a = np.asarray(value, dtype=dtype)
         if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
             want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-            raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
+            raise MetricError(f"{name}: expected shape {want}, got {a.shape}")
         return a
 
     gt = arr("gt_xy", gt_xy, (None, None, 2))
     N, T_in = gt.shape[:2]
     if T_in < T:
-        raise ValueError(f"gt_xy: {T_in} steps, the conventions need {T}")
+        raise MetricError(f"gt_xy: {T_in} steps, the conventions need {T}")
     pred = arr("pred_xy", pred_xy, (N, None, 2))
     if pred.shape[1] < T:
-        raise ValueError(f"pred_xy: shape {pred.shape} has fewer than {T} steps")
+        raise MetricError(f"pred_xy: shape {pred.shape} has fewer than {T} steps")
     valid = arr("gt_valid", gt_valid, (N, T_in), bool) if gt_valid is not None else np.ones((N, T_in), bool)
     pred, gt, valid = pred[:, :T], gt[:, :T], valid[:, :T]
     if not np.isfinite(pred).all():
         n, k = np.argwhere(~np.isfinite(pred).all(-1))[0]
-        raise ValueError(f"pred_xy: non-finite value at sample {n}, step {k} (shape {pred.shape})")
+        raise MetricError(f"pred_xy: non-finite value at sample {n}, step {k} (shape {pred.shape})")
     if not np.isfinite(gt[valid]).all():
         n, k = np.argwhere(~np.isfinite(gt).all(-1) & valid)[0]
-        raise ValueError(f"gt_xy: non-finite value at a valid step: sample {n}, step {k} (shape {gt.shape})")
+        raise MetricError(f"gt_xy: non-finite value at a valid step: sample {n}, step {k} (shape {gt.shape})")
     yaws = []
     for name, y, ref in (("pred_yaw", pred_yaw, pred), ("gt_yaw", gt_yaw, gt)):
         if y is None:
@@ -216,42 +214,42 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
             continue
         y = arr(name, y, (N, None))
         if y.shape[1] < T:
-            raise ValueError(f"{name}: shape {y.shape} has fewer than {T} steps")
+            raise MetricError(f"{name}: shape {y.shape} has fewer than {T} steps")
         y = y[:, :T]
         if not np.isfinite(y[valid] if name == "gt_yaw" else y).all():
-            raise ValueError(f"{name}: non-finite values (shape {y.shape})")
+            raise MetricError(f"{name}: non-finite values (shape {y.shape})")
         yaws.append(y)
     if agents is None or (isinstance(agents, Mapping) and not agents):
-        raise ValueError("agents: empty; pass arrays with A = 0 (e.g. xy of shape (N, 0, T+1, 2)) for samples "
+        raise MetricError("agents: empty; pass arrays with A = 0 (e.g. xy of shape (N, 0, T+1, 2)) for samples "
                          "without agents")
     missing = [k for k in ("xy", "yaw", "size", "category", "valid") if not _has(agents, k)]
     if missing:
-        raise ValueError(f"agents: missing keys {missing}")
+        raise MetricError(f"agents: missing keys {missing}")
     a_xy = arr("agents['xy']", agents["xy"], (N, None, None, 2))
     A, S = a_xy.shape[1:3]
     if S < T + 1:
-        raise ValueError(f"agents['xy']: shape {a_xy.shape} has fewer than T+1 = {T + 1} steps")
+        raise MetricError(f"agents['xy']: shape {a_xy.shape} has fewer than T+1 = {T + 1} steps")
     a_yaw = arr("agents['yaw']", agents["yaw"], (N, A, S))
     a_size = arr("agents['size']", agents["size"], (N, A, 2))
     a_valid = arr("agents['valid']", agents["valid"], (N, A, S), bool)
     cat = np.asarray(agents["category"], dtype=object)
     if cat.shape != (N, A):
-        raise ValueError(f"agents['category']: expected shape ({N}, {A}), got {cat.shape}")
+        raise MetricError(f"agents['category']: expected shape ({N}, {A}), got {cat.shape}")
     a_xy, a_yaw, a_valid = a_xy[:, :, :T + 1], a_yaw[:, :, :T + 1], a_valid[:, :, :T + 1]
     bad = a_valid & ~(np.isfinite(a_xy).all(-1) & np.isfinite(a_yaw))
     if bad.any():
         n, a, k = np.argwhere(bad)[0]
-        raise ValueError(f"agents: non-finite box at sample {n}, agent {a}, step {k} (xy shape {a_xy.shape})")
+        raise MetricError(f"agents: non-finite box at sample {n}, agent {a}, step {k} (xy shape {a_xy.shape})")
     used = a_valid.any(-1)
     if (used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1))).any():
         n, a = np.argwhere(used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1)))[0]
-        raise ValueError(f"agents['size']: sample {n}, agent {a} has size {a_size[n, a].tolist()} (shape {a_size.shape})")
+        raise MetricError(f"agents['size']: sample {n}, agent {a} has size {a_size[n, a].tolist()} (shape {a_size.shape})")
     unknown = set(cat.ravel().tolist()) - set(NUSCENES_CATEGORIES) - {""}
     bad = np.isin(cat, list(unknown)) if unknown else np.zeros(cat.shape, bool)
     bad |= (cat == "") & used
     if bad.any():
         n, a = np.argwhere(bad)[0]
-        raise ValueError(f"agents['category']: unknown category {cat[n, a]!r} at sample {n}, agent {a} "
+        raise MetricError(f"agents['category']: unknown category {cat[n, a]!r} at sample {n}, agent {a} "
                          f"(shape {cat.shape}); expected nuScenes names such as 'vehicle.car'")
     return pred, gt, valid, yaws, (a_xy, a_yaw, a_size, cat, a_valid)
 
@@ -369,6 +367,9 @@ class OpenLoopAccumulator:
     """
 
     name = "open_loop_planning"
+    #: (unit, higher_is_better) by metric-key prefix
+    METRIC_INFO = {"l2": ("m", False), "L2": ("m", False), "collision": ("fraction", False),
+                   "point_collision": ("fraction", False), "Col": ("fraction", False)}
 
     def __init__(self, conventions="vatools"):
         self.conventions = _as_conventions(conventions)
@@ -421,7 +422,7 @@ class OpenLoopAccumulator:
 
     def merge(self, other: "OpenLoopAccumulator") -> "OpenLoopAccumulator":
         if other.conventions != self.conventions:
-            raise ValueError("cannot merge accumulators with different planning conventions")
+            raise MetricError("cannot merge accumulators with different planning conventions")
         for k, v in other.sums.items():
             self.sums[k] = self.sums.get(k, 0) + v
             self.counts[k] = self.counts.get(k, 0) + other.counts[k]

@@ -13,9 +13,9 @@ from scipy.signal import savgol_filter
 from shapely.geometry import box
 
 from vatools.metrics import pdms
-from vatools.metrics.pdms_comfort import COMFORT_CHECKS, comfort_checks, comfort_signals
-from vatools.metrics.pdms_csv import NavsimCsvError, navsim_csv, reaggregate
-from vatools.metrics.pdms_simulation import (HEADING, VX, X, Y, interpolate_trajectory, relative_to_absolute,
+from vatools.metrics.pdms.comfort import COMFORT_CHECKS, comfort_checks, comfort_signals
+from vatools.metrics.pdms.navsim_csv import NavsimCsvError, navsim_csv, reaggregate
+from vatools.metrics.pdms.simulation import (HEADING, VX, X, Y, interpolate_trajectory, relative_to_absolute,
                                              simulate)
 
 ROAD = {"roadblock": [box(-60, -5.25, 400, 5.25)],
@@ -196,7 +196,7 @@ def test_being_rear_ended_or_hit_while_stopped_is_not_at_fault():
 def test_collision_type_classification():
     from shapely.geometry import Polygon
 
-    from vatools.metrics.pdms_simulation import ego_corners
+    from vatools.metrics.pdms.simulation import ego_corners
     moving = np.array([0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0])
     corners = ego_corners(moving)
     front = box(4.0, -0.5, 6.0, 0.5)          # crosses the front edge x = 4.049

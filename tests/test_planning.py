@@ -356,7 +356,7 @@ def test_conventions_round_trip_and_validation():
         assert PlanningConventions.from_dict(c.to_dict()) == c and c.name == preset
     with pytest.raises(ValueError, match="collision_counting"):
         PlanningConventions(collision_counting="sometimes")
-    with pytest.raises(ValueError, match="unknown planning preset"):
+    with pytest.raises(ValueError, match="unknown planning protocol"):
         PlanningConventions.preset("uniad")
     with pytest.raises(ValueError, match="multiple of dt_s"):
         PlanningConventions(horizons_s=(1.2,))

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
+from vatools.metrics.errors import MetricError
 
 
 class VOUnavailable(RuntimeError):
@@ -33,20 +34,3 @@ class VisualOdometry(Protocol):
     name: str
 
     def estimate(self, frames: Sequence[np.ndarray], K: np.ndarray, *, clip_id: str | None = None) -> VOResult: ...
-
-
-def get_backend(name: str, **options) -> VisualOdometry:
-    """A backend by name: ``opencv``, ``dpvo`` or ``files`` (``files`` needs ``directory=``)."""
-    if name == "opencv":
-        from .opencv_vo import OpenCVVO
-
-        return OpenCVVO(**options)
-    if name == "dpvo":
-        from .dpvo import DPVOBackend
-
-        return DPVOBackend(**options)
-    if name == "files":
-        from .files import FilesBackend
-
-        return FilesBackend(**options)
-    raise ValueError(f"unknown visual-odometry backend {name!r}; expected opencv, dpvo or files")

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..trajectory_io import read_kitti, read_tum
 from .base import VOResult
+from vatools.metrics.errors import MetricError
 
 
 class FilesBackend:
@@ -15,13 +16,13 @@ class FilesBackend:
 
     def __init__(self, directory, format: str = "tum"):
         if format not in ("tum", "kitti"):
-            raise ValueError(f"format must be 'tum' or 'kitti', got {format!r}")
+            raise MetricError(f"format must be 'tum' or 'kitti', got {format!r}")
         self.directory = Path(directory)
         self.format = format
 
     def estimate(self, frames, K=None, *, clip_id: str | None = None) -> VOResult:
         if clip_id is None:
-            raise ValueError("the files backend needs clip_id to find <directory>/<clip_id>.txt")
+            raise MetricError("the files backend needs clip_id to find <directory>/<clip_id>.txt")
         path = self.directory / f"{clip_id}.txt"
         if not path.exists():
             return VOResult(np.tile(np.eye(4), (len(frames) if frames is not None else 1, 1, 1)), False,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import VOResult
+from vatools.metrics.errors import MetricError
 
 
 def _grey(frame) -> np.ndarray:
@@ -25,7 +26,7 @@ def _grey(frame) -> np.ndarray:
     if f.ndim == 3:
         f = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY)
     if f.dtype != np.uint8:
-        raise ValueError(f"frames must be uint8, got {f.dtype}")
+        raise MetricError(f"frames must be uint8, got {f.dtype}")
     return f
 
 

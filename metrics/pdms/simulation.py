@@ -15,6 +15,7 @@ Every function is vectorised over leading batch axes (proposals, scenes): the pe
 from __future__ import annotations
 
 import numpy as np
+from ..errors import MetricError
 
 #: NAVSIM's ``StateIndex`` order.
 STATE_COLUMNS = ("x", "y", "heading", "vx", "vy", "ax", "ay", "steering_angle", "steering_rate",
@@ -59,10 +60,10 @@ def check_plan(poses, token: str | None = None) -> np.ndarray:
     arr = np.asarray(poses)
     where = f"scene {token!r}: " if token is not None else ""
     if arr.ndim < 2 or arr.shape[-2:] != (PLAN_POSES, 3):
-        raise ValueError(f"{where}a NAVSIM plan is {PLAN_POSES} poses (x, y, heading) at 0.5 s steps, "
+        raise MetricError(f"{where}a NAVSIM plan is {PLAN_POSES} poses (x, y, heading) at 0.5 s steps, "
                          f"got shape {arr.shape}")
     if not np.isfinite(arr).all():
-        raise ValueError(f"{where}the plan has non-finite values")
+        raise MetricError(f"{where}the plan has non-finite values")
     return arr.astype(np.float32)
 
 
@@ -70,9 +71,9 @@ def check_initial_state(initial_state, token: str | None = None) -> np.ndarray:
     arr = np.asarray(initial_state, np.float64)
     where = f"scene {token!r}: " if token is not None else ""
     if arr.shape[-1:] != (7,):
-        raise ValueError(f"{where}initial_state is (x, y, yaw, vx, vy, ax, ay), got shape {arr.shape}")
+        raise MetricError(f"{where}initial_state is (x, y, yaw, vx, vy, ax, ay), got shape {arr.shape}")
     if not np.isfinite(arr).all():
-        raise ValueError(f"{where}initial_state has non-finite values")
+        raise MetricError(f"{where}initial_state has non-finite values")
     return arr
 
 

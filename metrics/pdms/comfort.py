@@ -1,6 +1,6 @@
 """NAVSIM v1 comfort checks on simulated ego states (``pdm_comfort_metrics.py``).
 
-Signals come from ``(..., n, 11)`` states (columns as :mod:`vatools.metrics.pdms_simulation`) sampled every
+Signals come from ``(..., n, 11)`` states (columns as :mod:`.simulation`) sampled every
 ``dt_s``. Every signal is Savitzky-Golay filtered along time (scipy, ``mode="interp"``) and rounded to 8
 decimals; a check passes when **every** sample lies strictly inside its bound. The windows are NAVSIM's
 effective ones: 41 for accelerations; 8 (smoothing) then 41 (derivative) for jerks; 5 for yaw rate and yaw
@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-from .pdms_simulation import AX, AY, HEADING
+from .simulation import AX, AY, HEADING
+from ..errors import MetricError
 
 #: Check names in the order of :func:`comfort_checks`' last axis.
 COMFORT_CHECKS = ("lon_acceleration", "lat_acceleration", "jerk_magnitude", "lon_jerk", "yaw_acceleration",
@@ -30,7 +31,7 @@ DECIMALS = 8
 def _sg(y, window: int, order: int, deriv: int = 0, delta: float = 1.0):
     window = min(window, y.shape[-1])
     if order >= window:
-        raise ValueError(f"comfort: {y.shape[-1]} samples are too few for a polynomial of order {order}")
+        raise MetricError(f"comfort: {y.shape[-1]} samples are too few for a polynomial of order {order}")
     return np.round(savgol_filter(y, window, order, deriv=deriv, delta=delta, axis=-1), DECIMALS)
 
 
@@ -47,7 +48,7 @@ def comfort_signals(states, dt_s: float = 0.1) -> dict[str, np.ndarray]:
     s = np.asarray(states, np.float64)
     n = s.shape[-2]
     if n < 2:
-        raise ValueError("comfort needs at least two states")
+        raise MetricError("comfort needs at least two states")
     delta = float(np.mean(np.diff(np.arange(n) * dt_s)))
     ax, ay = s[..., AX], s[..., AY]
     heading = unwrap_heading(s[..., HEADING])

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .pdms import RESULT_COLUMNS, PDMSResult
+from ..errors import MetricError
+from .scene import RESULT_COLUMNS, PDMSResult
 
 AVERAGE_TOKEN = "average"
 
 
-class NavsimCsvError(ValueError):
+class NavsimCsvError(MetricError):
     """A NAVSIM CSV that cannot be read or whose average row disagrees with its rows."""
 
 

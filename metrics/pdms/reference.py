@@ -14,7 +14,9 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString
 
-from .pdms_simulation import DT_S, EGO_FRONT_M, EGO_WIDTH_M, NUM_STATES, simulate
+from .scene import Observation
+from .scorer import aggregate_proposals, prepare_scene, score_proposals
+from .simulation import DT_S, EGO_FRONT_M, EGO_WIDTH_M, NUM_STATES, simulate
 
 
 def _path_frame(centerline: np.ndarray):
@@ -41,7 +43,6 @@ def _pose_at(pts, s, heading, s_query, lateral: float) -> np.ndarray:
 
 def forecast_observation(obs):
     """Constant-velocity forecasts of the objects present at t = 0 (PDM-Closed's view of the scene)."""
-    from .pdms import Observation
     now = obs.present[0]
     v = np.nan_to_num(obs.velocity0[now]) if obs.velocity0 is not None else np.zeros((int(now.sum()), 2))
     t = np.arange(obs.boxes.shape[0]) * DT_S
@@ -106,7 +107,6 @@ def pdm_closed_proposals(initial_state, centerline, forecast, cfg, speed_limit_m
 
 def pdm_closed_reference(scene, *, protocol: dict, prepared=None) -> np.ndarray:
     """The best PDM-Closed proposal for ``scene`` as ``(41, 11)`` simulated states."""
-    from .pdms import aggregate_proposals, prepare_scene, score_proposals
     init, obs, area, line = prepared if prepared is not None else prepare_scene(scene)
     cfg = protocol["pdm_closed"]
     forecast = forecast_observation(obs)
