@@ -110,7 +110,7 @@ def test_tf1_bilinear_resize():
 def test_uint8_contract():
     with pytest.raises(ValueError, match="uint8"):
         fid.preprocess(np.zeros((1, 10, 10, 3), np.float32))
-    with pytest.raises(ValueError, match="unknown FID protocol"):
+    with pytest.raises(ValueError, match="unknown fid protocol"):
         fid.protocol("fid_magic")
 
 
@@ -121,7 +121,8 @@ def test_evaluate_scores_fid_and_fvd_of_model_videos(imported_weights):
 
     r = evaluate("ground_truth", "synthetic", mode="joint", dataset_options={"scenes": 3, "seed": 5},
                  consistency_max_samples=1, video_max_samples=3)
-    assert r.metrics["fid"]["protocol"] == "fid_tf1_bilinear" and r.metrics["fvd"]["protocol"] == "fvd_tfhub_8f"
+    assert r.metrics["fid"]["protocol"]["name"] == "fid_tf1_bilinear"
+    assert r.metrics["fvd"]["protocol"]["name"] == "fvd_tfhub_8f"
     assert r.metrics["fid"]["n"] == 24 and r.metrics["fvd"]["n"] == 3
     # identical sets: 0 up to round-off, which with n = 24 << d = 2048 (a rank-deficient covariance) is about
     # 1e-7 of the covariance trace (measured -7e-5 for FID)
@@ -131,7 +132,7 @@ def test_evaluate_scores_fid_and_fvd_of_model_videos(imported_weights):
 
 
 def test_demo_check_moves_the_right_way(imported_weights):
-    from vatools.demo_video import video_quality_check
+    from vatools.demo import video_quality_check
     from vatools.synthetic.loader import SyntheticLoader
 
     samples = list(SyntheticLoader(scenes=6, seed=3))

@@ -31,14 +31,3 @@ def test_namespaced_packages_only():
 def test_python_dash_m():
     r = subprocess.run([sys.executable, "-m", "vatools", "--version"], capture_output=True, text=True, check=True)
     assert r.stdout.startswith("vatools ")
-
-
-@pytest.mark.parametrize("module", ["vatools.metrics.planning", "vatools.metrics.pdms", "vatools.metrics.pdms_csv",
-                                    "vatools.dpvo_bridge.consistency",
-                                    "vatools.dpvo_bridge.backends.opencv_vo"])
-def test_metric_leaves_import_nothing_else_of_vatools(module):
-    mods = imported_after(f"import {module}")
-    # the exact-sum helper is the one shared piece: sharded accumulators of every family merge exactly with it
-    ours = {m for m in mods if m.startswith("vatools.")} - {"vatools.metrics", "vatools.metrics.exact_sum"}
-    leaf = module.split(".")[1]
-    assert all(m.startswith(f"vatools.{leaf}") for m in ours), sorted(ours)

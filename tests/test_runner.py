@@ -3,6 +3,8 @@ import json
 import numpy as np
 import pytest
 
+from vatools.errors import RunDirectoryError
+
 from vatools import evaluate, score
 from vatools.cli import main
 from vatools.errors import PredictionsFileError
@@ -21,10 +23,12 @@ def test_ground_truth_scores_zero(tmp_path):
     assert r.value("collision_any_to_3s") == 0.0 and r.value("uniad_legacy/Col@3s") == 0.0
     summary = json.loads((tmp_path / "gt" / "summary.json").read_text())
     assert summary["metrics"]["l2_at_1s"] == {"value": 0.0, "unit": "m", "higher_is_better": False,
-                                              "n": r.metrics["l2_at_1s"]["n"], "protocol": "vatools"}
+                                              "n": r.metrics["l2_at_1s"]["n"],
+                                              "protocol": {"name": "vatools", "version": 1}}
     assert summary["protocols"]["planning"]["conventions"]["collision_method"] == "exact"
-    assert [p["name"] for p in summary["protocols"]["planning"]["also"]] == ["stp3_legacy", "uniad_legacy",
-                                                                            "vad_legacy", "bevplanner_legacy"]
+    # the default first, the other presets in protocols.names() order
+    assert [p["name"] for p in summary["protocols"]["planning"]["also"]] == ["bevplanner_legacy", "stp3_legacy",
+                                                                            "uniad_legacy", "vad_legacy"]
     assert summary["dataset"]["num_samples"] == len(r.per_sample)
     assert summary["metrics"]["l2_avg_to_avg"]["n"] == summary["metrics"]["l2_avg_to_3s"]["n"] > 0
     assert summary["metrics"]["collision_any_to_avg"]["n"] == summary["metrics"]["collision_any_to_3s"]["n"]
@@ -77,7 +81,7 @@ def test_missing_predictions_are_an_error_unless_allowed(tmp_path):
 
 def test_refuses_to_overwrite_a_finished_run(tmp_path, capsys):
     evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
-    with pytest.raises(FileExistsError):
+    with pytest.raises(RunDirectoryError):
         evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
     args = ["evaluate", "--model", "ground_truth", "--scenes", "5", "--seed", "1", "--out", str(tmp_path / "run")]
     assert main(args) == 2 and "already there" in capsys.readouterr().err
@@ -90,6 +94,6 @@ def test_cli_score_and_evaluate(tmp_path, capsys):
     assert main(["score", str(tmp_path / "a" / "predictions.parquet"), "--scenes", "5", "--seed", "1",
                  "--out", str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
-    assert "L2@3s" in out and "constant_velocity" in out and "'vatools'" in out
+    assert "L2 3s" in out and "constant_velocity" in out and "'vatools'" in out
     assert main(["evaluate", "--model", "nope", "--scenes", "5"]) == 2
     assert "unknown model 'nope'" in capsys.readouterr().err

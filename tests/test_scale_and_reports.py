@@ -12,6 +12,8 @@ from importlib import resources
 import numpy as np
 import pytest
 
+from vatools.errors import RunDirectoryError
+
 from vatools.registry import models
 from vatools.results import read_run
 from vatools.runner import evaluate, score
@@ -58,16 +60,18 @@ def test_consistency_shards_on_a_pool_give_identical_numbers(synthetic_samples):
 
 
 def test_sharding_does_not_change_planning_sums(synthetic_samples):
-    from vatools.metrics.planning import PlanningConventions
-    from vatools.scoring import planning_records, planning_shard
+    from vatools.families import ScoringContext
+    from vatools.families.planning import PlanningFamily
 
     preds = {p.token: p for p in models.get("constant_velocity")().predict(synthetic_samples)}
-    conv = [PlanningConventions.preset("vatools")]
-    whole, _ = planning_records([planning_shard(synthetic_samples, preds, conv)], conv)
+    family = PlanningFamily()
+    context = ScoringContext(loader=None)
+    family.prepare(context)
+    whole = family.merge([family.shard(context, synthetic_samples, preds)]).metrics
     # uneven shards merged in reverse order: a float running sum would differ in the last bits
     cuts = [0, 5, 17, 40, len(synthetic_samples)]
-    parts = [planning_shard(synthetic_samples[a:b], preds, conv) for a, b in zip(cuts, cuts[1:])][::-1]
-    merged, _ = planning_records(parts, conv)
+    parts = [family.shard(context, synthetic_samples[a:b], preds) for a, b in zip(cuts, cuts[1:])][::-1]
+    merged = family.merge(parts).metrics
     assert merged == whole
 
 
@@ -94,7 +98,7 @@ def test_kill_and_resume_gives_the_uninterrupted_summary(tmp_path):
             evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=16, consistency=False)
         assert not (out / "summary.json").exists() and len(list((out / ".partial").glob("*.parquet"))) == 2
         # another configuration must not reuse the shards
-        with pytest.raises(FileExistsError, match="another configuration"):
+        with pytest.raises(RunDirectoryError, match="another configuration"):
             evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=8, consistency=False)
         FlakyModel.fail = False
         resumed = evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=16, consistency=False)
@@ -103,7 +107,7 @@ def test_kill_and_resume_gives_the_uninterrupted_summary(tmp_path):
                          consistency=False)
         assert _comparable(read_run(out)) == _comparable(read_run(tmp_path / "fresh"))
         assert _comparable(resumed) == _comparable(fresh)
-        with pytest.raises(FileExistsError, match="finished run"):
+        with pytest.raises(RunDirectoryError, match="finished run"):
             evaluate("flaky_cv", "synthetic", dataset_options=SYN, out=out, batch_size=16, consistency=False)
     finally:
         models.unregister("flaky_cv")

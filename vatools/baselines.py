@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from .schema import Prediction, Sample
+from .errors import ConfigError
 
 
 class ConstantVelocityModel:
@@ -60,4 +61,4 @@ class GroundTruthModel:
 
 def _check_mode(model, mode: str) -> None:
     if mode not in model.modes:
-        raise ValueError(f"model {model.name!r} supports modes {model.modes}, not {mode!r}")
+        raise ConfigError(f"model {model.name!r} supports modes {model.modes}, not {mode!r}")

@@ -50,28 +50,34 @@ def reduce_stats(stats):
 
 
 def folder_stats(path, extractor, *, clips: bool, rank: int = 0, world: int = 1, batch_size: int = 32):
-    """GaussianStats of a folder of images (or of clips: videos / frame folders) or of a saved ``.npz``."""
+    """GaussianStats of a folder of images (or of clips: videos / frame folders) or of a saved ``.npz``.
+
+    Clips shorter than the extractor's frame count are left out; their names are logged as a warning.
+    """
+    import logging
+
+    from .errors import MediaError, MissingFileError
     from .metrics.frechet import GaussianStats
     from .schema import load_frame
     from .video import IMAGE_SUFFIXES, load_clip
+    from .video_stats import feature_statistics
 
     path = Path(path)
     if path.suffix == ".npz":
         return GaussianStats.load(path)
     if not path.is_dir():
-        raise FileNotFoundError(f"{path}: expected a folder or a .npz statistics file")
-    stats = GaussianStats(protocol={"name": extractor.protocol, "weights_sha256": extractor.weights_sha256})
+        raise MissingFileError("expected a folder or a .npz statistics file", path=str(path))
     if clips:
         items = sorted(p for p in path.iterdir() if p.is_dir() or p.suffix.lower() in (".mp4", ".avi", ".mov"))
     else:
         items = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     if not items:
-        raise ValueError(f"{path}: no {'clips' if clips else 'images'} found")
-    mine = items[rank::world]
-    if clips:
-        for item in mine:
-            stats.update(extractor(np.stack(load_clip(item))[None]))
-    else:
-        for i in range(0, len(mine), batch_size):
-            stats.update(extractor(np.stack([load_frame(f) for f in mine[i:i + batch_size]])))
-    return reduce_stats(stats) if world > 1 else stats
+        raise MediaError(f"no {'clips' if clips else 'images'} found", path=str(path))
+    loaded = [(p.name, (lambda p=p: load_clip(p)) if clips else (lambda p=p: load_frame(p))) for p in items]
+    result = feature_statistics(loaded, extractor, kind="clips" if clips else "images",
+                                frames=getattr(extractor, "frames", None), batch_size=batch_size, rank=rank,
+                                world=world, desc=path.name)
+    if result.skipped:
+        logging.getLogger("vatools.stats").warning("%s: %d clips left out: %s", path, len(result.skipped),
+                                                   "; ".join(f"{n}: {why}" for n, why in result.skipped[:5]))
+    return result.stats

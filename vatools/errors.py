@@ -58,6 +58,26 @@ class DatasetError(VatoolsError):
     """A dataset file or record is missing or corrupt."""
 
 
+class ConfigError(VatoolsError):
+    """An option, argument or setting that vatools cannot use (the message names it and what is allowed)."""
+
+
+class MediaError(VatoolsError):
+    """An image or video file that cannot be decoded."""
+
+
+class MissingFileError(VatoolsError, FileNotFoundError):
+    """A file or folder that does not exist (also a :class:`FileNotFoundError`)."""
+
+
+class RunDirectoryError(VatoolsError):
+    """A run directory that is missing, unfinished, or holds another run."""
+
+
+class OutputExistsError(RunDirectoryError, FileExistsError):
+    """An output (a run, a dataset folder) is already there and would be replaced (pass ``overwrite``)."""
+
+
 class RegistryError(LookupError):
     """An unknown plugin name; the message suggests the closest registered names."""
 

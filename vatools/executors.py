@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 from typing import Any, Callable, Sequence
+from .errors import ConfigError
 
 EXECUTORS = ("serial", "local", "ray")
 
@@ -89,7 +90,7 @@ def get_executor(executor: Any = "local", *, workers: int | None = None, address
         return LocalExecutor(workers)
     if executor == "ray":
         return RayExecutor(address, workers)
-    raise ValueError(f"unknown executor {executor!r}; expected one of {EXECUTORS}")
+    raise ConfigError(f"unknown executor {executor!r}; expected one of {EXECUTORS}")
 
 
 def split_evenly(items: Sequence, shards: int) -> list[list]:

@@ -1,7 +1,8 @@
 """Plugin registries backed by Python entry points.
 
-Groups: ``vatools.models`` (world-action models), ``vatools.loaders`` (datasets) and ``vatools.features``
-(feature extractors for FID/FVD). vatools registers its own built-ins through its ``pyproject.toml`` in
+Groups: ``vatools.models`` (world-action models), ``vatools.loaders`` (datasets), ``vatools.features``
+(feature extractors for FID/FVD) and ``vatools.metric_families`` (:class:`vatools.families.MetricFamily`
+subclasses). vatools registers its own built-ins through its ``pyproject.toml`` in
 the same groups, so a third-party package is found exactly the way the built-ins are::
 
     [project.entry-points."vatools.models"]
@@ -30,6 +31,31 @@ class WorldActionModel(Protocol):
     modes: tuple[str, ...]
 
     def predict(self, samples: Sequence[Any], mode: str = "trajectory") -> list[Any]: ...
+
+
+@runtime_checkable
+class LabelledModel(Protocol):
+    """Optional: ``label`` is the name tables print for the model (e.g. a paper's ablation name)."""
+
+    label: str
+
+
+@runtime_checkable
+class CheckpointedModel(Protocol):
+    """Optional: the weights in use (``checkpoint`` path and its ``checkpoint_sha256``) for the run record."""
+
+    checkpoint: str | None
+    checkpoint_sha256: str | None
+
+
+@runtime_checkable
+class TrainableModel(Protocol):
+    """Optional, on the registered class or factory: ``train(config, samples, out, *, resume, **overrides)``
+    trains the model and returns a record with ``checkpoint``, ``sha256`` and ``final_loss``
+    (``vatools train MODEL``)."""
+
+    def train(self, config: str, samples: Sequence[Any], out: Any, *, resume: bool = False,
+              **overrides: Any) -> dict: ...
 
 
 @dataclass(frozen=True)
@@ -126,7 +152,8 @@ def _dist_name(ep: metadata.EntryPoint) -> str:
 models = Registry("model", "vatools.models")
 loaders = Registry("loader", "vatools.loaders")
 features = Registry("feature", "vatools.features")
-REGISTRIES = {"models": models, "loaders": loaders, "features": features}
+metric_families = Registry("metric family", "vatools.metric_families")
+REGISTRIES = {"models": models, "loaders": loaders, "features": features, "metric_families": metric_families}
 
 
 def create_model(name: str, **options: Any) -> WorldActionModel:

@@ -12,7 +12,8 @@ import re
 from pathlib import Path
 
 from .atomic import atomic_write
-from .tables import build_table, markdown_table, render_table, run_label
+from .results import protocol_name
+from .tables import build_table, layouts, markdown_table, render_table, run_label
 
 MAX_BEV = 4
 
@@ -21,13 +22,10 @@ def plot_name(token: str, kind: str = "bev") -> str:
     return f"{kind}_{re.sub(r'[^A-Za-z0-9_.-]', '_', token)}.png"
 
 
-def _layouts(summary: dict) -> list[str]:
+def applicable_layouts(summary: dict) -> list[str]:
+    """The metric families' table layouts that have at least one value in ``summary``."""
     m = summary["metrics"]
-    out = ["planning"] if "L2@1s" in m else []
-    out += ["navsim"] if "pdms" in m else []
-    out += ["video"] if "fid" in m or "fvd" in m else []
-    out += ["consistency"] if "consistency_sim2" in m else []
-    return out
+    return [name for name, spec in layouts().items() if spec is not None and any(c.key in m for c in spec.columns)]
 
 
 def _pick_tokens(rows: list[dict]) -> list[str]:
@@ -49,12 +47,12 @@ def write_report(out, result, samples=None, predictions=None) -> Path:
     out = Path(out)
     summary, rows = result.summary, result.per_sample
     label = run_label(summary)
-    metric_rows = [[k, v.get("value"), v.get("unit") or "", v.get("n"), v.get("protocol")]
+    metric_rows = [[k, v.get("value"), v.get("unit") or "", v.get("n"), protocol_name(v)]
                    for k, v in summary["metrics"].items()]
     atomic_write(out / "tables" / "summary.md", markdown_table(["metric", "value", "unit", "n", "protocol"],
                                                               metric_rows, digits=4) + "\n")
     tables = {}
-    for layout in _layouts(summary):
+    for layout in applicable_layouts(summary):
         text = render_table(build_table([(label, summary)], layout), "md")
         atomic_write(out / "tables" / f"{layout}.md", text)
         tables[layout] = text

@@ -1,13 +1,13 @@
 """Run directories: ``summary.json``, ``per_sample.parquet``, ``config.json`` (and the predictions file).
 
-``summary.json`` layout (``SCHEMA_VERSION`` 1)::
+``summary.json`` layout (``SCHEMA_VERSION`` 2)::
 
-    {"schema_version": 1, "vatools_version": "...", "git_sha": "..." | null, "created_utc": "...",
+    {"schema_version": 2, "vatools_version": "...", "git_sha": "..." | null, "created_utc": "...",
      "model": {"name", "distribution", "version", "checkpoint", "checkpoint_sha256"},
      "dataset": {"name", "split", "root", "num_samples", "token_list_sha256"},
      "protocols": {family: {"name", "version", ...}},
      "config": {...},
-     "metrics": {name: {"value", "unit", "higher_is_better", "n", "protocol", ...}},
+     "metrics": {name: {"value", "unit", "higher_is_better", "n", "protocol": {"name", "version"}, ...}},
      "skipped": {name: reason}}
 
 Every file is written atomically; ``summary.json`` is written last, so its presence marks a finished run.
@@ -26,8 +26,9 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from .atomic import atomic_write, atomic_write_json
+from .errors import RunDirectoryError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SUMMARY = "summary.json"
 PER_SAMPLE = "per_sample.parquet"
 CONFIG = "config.json"
@@ -77,10 +78,19 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def metric_entry(value, *, unit: str | None, higher_is_better: bool, n: int, protocol: str, **extra) -> dict:
-    """One ``summary.json`` metric record."""
+def metric_entry(value, *, unit: str | None, higher_is_better: bool, n: int, protocol: dict, **extra) -> dict:
+    """One ``summary.json`` metric record; ``protocol`` is (or contains) the protocol's ``{"name", "version"}``."""
+    if not (isinstance(protocol, dict) and "name" in protocol and "version" in protocol):
+        raise TypeError(f"metric_entry: protocol must be a {{name, version}} record, got {protocol!r}")
     return _json_safe({"value": None if value is None else float(value), "unit": unit,
-                       "higher_is_better": bool(higher_is_better), "n": int(n), "protocol": protocol, **extra})
+                       "higher_is_better": bool(higher_is_better), "n": int(n),
+                       "protocol": {"name": protocol["name"], "version": protocol["version"]}, **extra})
+
+
+def protocol_name(record: dict) -> str | None:
+    """The protocol name of a metric record (``None`` when it has none)."""
+    p = record.get("protocol")
+    return p.get("name") if isinstance(p, dict) else p
 
 
 @dataclass
@@ -151,7 +161,7 @@ def read_run(run_dir: str | os.PathLike) -> RunResult:
     run_dir = Path(run_dir)
     summary_path = run_dir / SUMMARY
     if not summary_path.exists():
-        raise FileNotFoundError(f"{summary_path}: not a finished run directory (no {SUMMARY})")
+        raise RunDirectoryError(f"not a finished run directory (no {SUMMARY})", path=str(run_dir))
     summary = json.loads(summary_path.read_text())
     rows = read_per_sample(run_dir / PER_SAMPLE) if (run_dir / PER_SAMPLE).exists() else []
     return RunResult(summary, rows, run_dir)

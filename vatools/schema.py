@@ -16,7 +16,8 @@ Conventions:
   pixels are loaded lazily by :func:`load_frame`.
 
 Objects are validated on construction; errors are :class:`vatools.errors.SchemaError` naming the token and
-the field.
+the field. (One module of ~430 lines on purpose: the data model's classes validate each other, and every
+loader, model and plugin imports them from this one place.)
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .errors import SchemaError
+from .errors import MediaError, MissingFileError, SchemaError
 from .frames import wrap_angle
 
 #: The command vocabulary of :attr:`Sample.command` (route-level, as NAVSIM's one-hot left/forward/right).
@@ -395,8 +396,8 @@ def load_frame(ref: FrameRef, *, grey: bool = False) -> np.ndarray:
     """Pixels of a frame reference: ``uint8 (H, W, 3)`` RGB, or ``(H, W)`` with ``grey=True``.
 
     Raises:
-        FileNotFoundError: the file does not exist.
-        ValueError: the file exists but cannot be decoded.
+        MissingFileError: the file does not exist (a FileNotFoundError).
+        MediaError: the file exists but cannot be decoded (a ValueError).
     """
     if isinstance(ref, np.ndarray):
         img = ref
@@ -405,10 +406,10 @@ def load_frame(ref: FrameRef, *, grey: bool = False) -> np.ndarray:
 
         path = os.fspath(ref)
         if not os.path.exists(path):
-            raise FileNotFoundError(f"{path}: frame file not found")
+            raise MissingFileError("frame file not found", path=path)
         img = cv2.imread(path, cv2.IMREAD_COLOR)
         if img is None:
-            raise ValueError(f"{path}: cannot decode image")
+            raise MediaError("cannot decode image", path=path)
         img = img[..., ::-1]
     if grey and img.ndim == 3:
         img = (img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).round().astype(np.uint8)

@@ -1,9 +1,19 @@
-"""Tables of run summaries: plain Markdown, and the paper layouts (Markdown, LaTeX, CSV) of ``vatools table``."""
+"""Tables of run summaries: plain Markdown, and the paper layouts (Markdown, LaTeX, CSV) of ``vatools table``.
+
+The layouts come from the metric families (:attr:`vatools.families.MetricFamily.layouts`: planning, navsim,
+consistency, video, and any third party's), plus ``efficiency`` (the runner's timing). A column never mixes
+protocols (name and version).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Sequence
+
+from .errors import ConfigError
+
+FORMATS = ("md", "latex", "csv")
+EFFICIENCY_CAPTION = "Inference efficiency"
 
 
 def _fmt(value, digits: int) -> str:
@@ -17,36 +27,6 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence], digits: int 
     line = lambda items: "| " + " | ".join(str(x).ljust(w) for x, w in zip(items, widths)) + " |"  # noqa: E731
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(header), sep, *(line(r) for r in cells)])
-
-
-def metrics_table(runs: Sequence[tuple[str, dict]], metric_names: Sequence[str], digits: int = 3) -> str:
-    """One row per ``(label, summary)``, one column per metric name."""
-    rows = [[label, *[summary["metrics"].get(m, {}).get("value") for m in metric_names]] for label, summary in runs]
-    return markdown_table(["model", *metric_names], rows, digits)
-
-
-# ------------------------------------------------------------------------------------------ paper layouts
-LAYOUTS = ("planning", "navsim", "video", "consistency", "efficiency")
-FORMATS = ("md", "latex", "csv")
-
-# (metric key, column title, scale, digits)
-_COLUMNS = {
-    "planning": [("L2@1s", "L2 1s", 1, 2), ("L2@2s", "L2 2s", 1, 2), ("L2@3s", "L2 3s", 1, 2),
-                 ("L2@avg", "L2 Avg.", 1, 2), ("Col@1s", "Col. 1s", 100, 2), ("Col@2s", "Col. 2s", 100, 2),
-                 ("Col@3s", "Col. 3s", 100, 2), ("Col@avg", "Col. Avg.", 100, 2)],
-    "navsim": [("pdms/no_at_fault_collisions", "NC", 100, 1), ("pdms/drivable_area_compliance", "DAC", 100, 1),
-               ("pdms/time_to_collision_within_bound", "TTC", 100, 1), ("pdms/comfort", "C", 100, 1),
-               ("pdms/ego_progress", "EP", 100, 1), ("pdms", "PDMS", 100, 1)],
-    "video": [("fid", "FID", 1, 1), ("fvd", "FVD", 1, 1)],
-}
-_CAPTIONS = {
-    "planning": "Open-loop planning: L2 (m) and collision rate (%)",
-    "navsim": "NAVSIM PDM Score and its sub-scores (x100)",
-    "video": "Future-video quality",
-    "consistency": "Video-action consistency: Sim(2)-aligned Avg. L2 (m) of VO on the generated video vs the "
-                   "predicted trajectory",
-    "efficiency": "Inference efficiency",
-}
 
 
 @dataclass
@@ -66,12 +46,20 @@ def run_label(summary: dict) -> str:
     return label if mode in (None, "trajectory") else f"{label} ({mode})"
 
 
+def _protocol_key(record) -> tuple | None:
+    """``(name, version)`` of a metric record's protocol (``(name, None)`` for schema-1 strings)."""
+    p = record.get("protocol")
+    if p is None:
+        return None
+    return (p.get("name"), p.get("version")) if isinstance(p, dict) else (p, None)
+
+
 def _protocol_of(runs, key: str, title: str) -> str | None:
-    protocols = {summary["metrics"][key].get("protocol") for _, summary in runs if key in summary["metrics"]}
-    if len(protocols) > 1:
-        raise ValueError(f"column {title!r} mixes protocols {sorted(map(str, protocols))}; tabulate runs of one "
-                         "protocol per column")
-    return next(iter(protocols), None)
+    found = {_protocol_key(summary["metrics"][key]) for _, summary in runs if key in summary["metrics"]}
+    if len(found) > 1:
+        shown = sorted(f"{n} v{v}" if v is not None else str(n) for n, v in found)
+        raise ConfigError(f"column {title!r} mixes protocols {shown}; tabulate runs of one protocol per column")
+    return next(iter(found), (None, None))[0]
 
 
 def _mark_best(rows, columns_hib) -> set:
@@ -85,47 +73,64 @@ def _mark_best(rows, columns_hib) -> set:
     return best
 
 
+def layouts() -> dict:
+    """Every table layout by name: the registered metric families' layouts, then ``efficiency``."""
+    from .families import family_names
+    from .registry import metric_families
+
+    out = {}
+    for name in family_names():
+        for layout in metric_families.get(name).layouts:
+            out[layout.name] = layout
+    out["efficiency"] = None
+    return out
+
+
 def build_table(runs: Sequence[tuple[str, dict]], layout: str) -> PaperTable:
     """The paper layout ``layout`` of ``(label, summary)`` runs (rows in the given order)."""
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
-    if layout == "consistency":
-        return _consistency_table(runs)
+    known = layouts()
+    if layout not in known:
+        raise ConfigError(f"unknown layout {layout!r}; expected one of {tuple(known)}")
     if layout == "efficiency":
         return _efficiency_table(runs)
-    cols = _COLUMNS[layout]
-    protocols, rows, hib = [], [], []
-    for key, title, _, _ in cols:
-        protocols.append(_protocol_of(runs, key, title))
+    spec = known[layout]
+    if spec.style == "per_dataset":
+        return _per_dataset_table(runs, spec)
+    cols = spec.columns
+    protocols = [_protocol_of(runs, c.key, c.title) for c in cols]
+    rows = []
     for label, summary in runs:
         m = summary["metrics"]
-        rows.append([label, *[m[k]["value"] * scale if k in m and m[k]["value"] is not None else None
-                              for k, _, scale, _ in cols]])
-    for key, _, _, _ in cols:
-        hib.append(next((s["metrics"][key]["higher_is_better"] for _, s in runs if key in s["metrics"]), False))
+        rows.append([label, *[m[c.key]["value"] * c.scale if c.key in m and m[c.key]["value"] is not None else None
+                              for c in cols]])
+    hib = [next((s["metrics"][c.key]["higher_is_better"] for _, s in runs if c.key in s["metrics"]), False)
+           for c in cols]
     datasets = sorted({f"{s['dataset']['name']}" + (f" {s['dataset']['split']}" if s["dataset"].get("split") else "")
                        for _, s in runs})
     used = sorted({p for p in protocols if p})
-    caption = f"{_CAPTIONS[layout]} on {', '.join(datasets)}; protocol {', '.join(used) or 'n/a'}."
-    return PaperTable(["Method", *[c[1] for c in cols]], rows, [c[3] for c in cols], _mark_best(rows, hib), caption)
+    caption = f"{spec.caption} on {', '.join(datasets)}; protocol {', '.join(used) or 'n/a'}."
+    return PaperTable(["Method", *[c.title for c in cols]], rows, [c.digits for c in cols], _mark_best(rows, hib),
+                      caption)
 
 
-def _consistency_table(runs) -> PaperTable:
+def _per_dataset_table(runs, spec) -> PaperTable:
+    """One row per label, the layout's first metric in one column per dataset, and their average."""
+    key, digits = spec.columns[0].key, spec.columns[0].digits
     datasets, by_label = [], {}
     for label, s in runs:
         name = s["dataset"]["name"]
         if name not in datasets:
             datasets.append(name)
-        by_label.setdefault(label, {})[name] = s["metrics"].get("consistency_sim2", {}).get("value")
-    _protocol_of(runs, "consistency_sim2", "consistency")
+        by_label.setdefault(label, {})[name] = s["metrics"].get(key, {}).get("value")
+    protocol = _protocol_of(runs, key, spec.name)
     rows = []
     for label, values in by_label.items():
         vals = [values.get(d) for d in datasets]
         known = [v for v in vals if v is not None]
         rows.append([label, *vals, sum(known) / len(known) if len(known) == len(vals) and known else None])
     header = ["Method", *datasets, "Avg."]
-    return PaperTable(header, rows, [3] * (len(header) - 1), _mark_best(rows, [False] * (len(header) - 1)),
-                      f"{_CAPTIONS['consistency']}; protocol consistency_sim2.")
+    return PaperTable(header, rows, [digits] * (len(header) - 1), _mark_best(rows, [False] * (len(header) - 1)),
+                      f"{spec.caption}; protocol {protocol or 'n/a'}.")
 
 
 def _efficiency_table(runs) -> PaperTable:
@@ -138,14 +143,14 @@ def _efficiency_table(runs) -> PaperTable:
         rows.append([label, ms, (base / ms) if ms and base else None, t.get("peak_rss_mb")])
     return PaperTable(["Method", "Latency (ms/sample)", "Speed-up", "Peak RSS (MB)"], rows, [3, 2, 0],
                       _mark_best(rows, [False, True, False]),
-                      f"{_CAPTIONS['efficiency']}: model inference time per sample (batched as run) and the "
+                      f"{EFFICIENCY_CAPTION}: model inference time per sample (batched as run) and the "
                       "process's peak resident memory; speed-up relative to the first row.")
 
 
 def render_table(table: PaperTable, fmt: str = "md") -> str:
     """``table`` as Markdown (best in bold, caption below), LaTeX (booktabs, ``\\textbf``) or CSV."""
     if fmt not in FORMATS:
-        raise ValueError(f"unknown format {fmt!r}; expected one of {FORMATS}")
+        raise ConfigError(f"unknown format {fmt!r}; expected one of {FORMATS}")
 
     def cell(i, j, v, bold_open, bold_close):
         if j == 0:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .schema import load_frame
+from .errors import MediaError, MissingFileError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
@@ -23,10 +24,10 @@ def load_clip(video) -> list[np.ndarray]:
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
-            raise ValueError(f"{path}: no image files in the video folder")
+            raise MediaError("no image files in the video folder", path=str(path))
         return [load_frame(p) for p in files]
     if not path.exists():
-        raise FileNotFoundError(f"{path}: video not found")
+        raise MissingFileError("video not found", path=str(path))
     import cv2
 
     cap = cv2.VideoCapture(str(path))
@@ -38,5 +39,5 @@ def load_clip(video) -> list[np.ndarray]:
         frames.append(np.ascontiguousarray(frame[..., ::-1]))
     cap.release()
     if not frames:
-        raise ValueError(f"{path}: cannot decode any frame")
+        raise MediaError("cannot decode any frame", path=str(path))
     return frames

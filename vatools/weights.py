@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .atomic import atomic_write, atomic_write_json
-from .errors import MissingExtraError
+from .errors import MissingExtraError, VatoolsError
 from .paths import vatools_home
 
 
@@ -50,7 +50,7 @@ NAMES = ("fid_inception", "i3d_tfhub")
 IMPORT_HINT = "import the weights first: `vatools weights import PATH` (see `vatools weights --help`)"
 
 
-class WeightsError(ValueError):
+class WeightsError(VatoolsError):
     """A weights file is missing, unknown or fails its sha256 check."""
 
 

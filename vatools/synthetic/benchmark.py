@@ -24,6 +24,7 @@ from ..paths import vatools_home
 from .samples import DATASET_NAME, default_camera, scene_samples
 from .world import (EGO_LENGTH_M, EGO_REAR_OVERHANG_M, EGO_WIDTH_M, SPLITS, TICK_DT_S, TICKS_PER_KEYFRAME,
                     WORLD_VERSION, make_scene)
+from ..errors import ConfigError, OutputExistsError
 
 log = logging.getLogger("vatools.synthetic")
 
@@ -34,7 +35,7 @@ JPEG_QUALITY = 92
 
 def _stride(fps: int) -> int:
     if fps not in FPS_CHOICES:
-        raise ValueError(f"fps must be one of {FPS_CHOICES}, got {fps}")
+        raise ConfigError(f"fps must be one of {FPS_CHOICES}, got {fps}")
     return int(round(1.0 / (fps * TICK_DT_S)))
 
 
@@ -95,11 +96,12 @@ def write_benchmark(out, *, scenes: int = 64, seed: int = 0, fps: int = 2, image
 
     _stride(fps)
     if image_format not in IMAGE_FORMATS:
-        raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+        raise ConfigError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
-            raise FileExistsError(f"{out} exists and is not empty; pass overwrite=True (--overwrite) to replace it")
+            raise OutputExistsError("exists and is not empty; pass overwrite=True (--overwrite) to replace it",
+                                    path=str(out))
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

@@ -13,6 +13,7 @@ from ..loaders.folder import FolderLoader
 from .benchmark import ensure_benchmark
 from .pdms_scenes import pdm_scenes
 from .world import SPLITS, make_scene
+from ..errors import ConfigError
 
 
 class SyntheticLoader(FolderLoader):
@@ -33,7 +34,7 @@ class SyntheticLoader(FolderLoader):
     def __init__(self, scenes: int = 64, seed: int = 0, split: str | None = None, root=None, fps: int = 2,
                  image_format: str = "jpg", on_error: str = "raise", verify: str = "header"):
         if split is not None and split not in SPLITS:
-            raise ValueError(f"unknown split {split!r} of the synthetic benchmark; expected one of {SPLITS}")
+            raise ConfigError(f"unknown split {split!r} of the synthetic benchmark; expected one of {SPLITS}")
         self.num_scenes = int(scenes)
         self.seed = int(seed)
         path = ensure_benchmark(scenes=self.num_scenes, seed=self.seed, fps=fps, image_format=image_format, root=root)

@@ -18,6 +18,7 @@ from shapely.geometry import Polygon, box
 from ..frames import global_to_ego_points, global_to_ego_poses, wrap_angle
 from ..schema import AgentBoxes, Camera, Sample
 from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
+from ..errors import ConfigError
 
 DATASET_NAME = "synthetic"
 HISTORY_FRAMES = 4
@@ -106,7 +107,7 @@ def scene_samples(scene: Scene, *, camera: Camera | None = None, frame_refs=None
     camera = camera or default_camera()
     stride = int(frame_stride_ticks)
     if TICKS_PER_KEYFRAME % stride:
-        raise ValueError(f"frame_stride_ticks must divide {TICKS_PER_KEYFRAME}, got {stride}")
+        raise ConfigError(f"frame_stride_ticks must divide {TICKS_PER_KEYFRAME}, got {stride}")
     n_future_frames = FUTURE_STEPS * TICKS_PER_KEYFRAME // stride
     last_tick = len(scene.ego_poses) - 1
     out = []

@@ -7,7 +7,8 @@ The ego pose is its rear-axle centre (as nuScenes and NAVSIM), heading along the
 Scenario mix (probabilities of :data:`SCENARIO_WEIGHTS`): straight road following a lead car, curve,
 lane change past a slow car, stop behind a stopped car, junction turn left / right, oncoming traffic, and a
 pedestrian crossing in front of the ego. Every scene also gets parked cars, sidewalk pedestrians and
-roadside cones drawn at random. ``make_scene(seed, index)`` is a pure function of its arguments.
+roadside cones drawn at random. ``make_scene(seed, index)`` is a pure function of its arguments. (One
+module of ~420 lines on purpose: a scene is one seeded sequence of random draws, read top to bottom here.)
 """
 
 from __future__ import annotations

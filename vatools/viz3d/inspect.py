@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..results import PER_SAMPLE, PREDICTIONS, read_run
+from ..errors import ConfigError
 
 
 def open_run_dataset(summary: dict):
@@ -27,9 +28,9 @@ def _tokens_to_export(run, token, all_collisions) -> list[str]:
     if all_collisions:
         return [r["token"] for r in run.per_sample if r.get("collision_any")]
     if token is None:
-        raise ValueError("name a --token, or pass --all-collisions")
+        raise ConfigError("name a --token, or pass --all-collisions")
     if token not in {r["token"] for r in run.per_sample}:
-        raise ValueError(f"token {token!r} is not in the run's {PER_SAMPLE}")
+        raise ConfigError(f"token {token!r} is not in the run's {PER_SAMPLE}")
     return [token]
 
 

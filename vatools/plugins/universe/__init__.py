@@ -60,6 +60,14 @@ class UniverseModel:
     def config(self) -> UniverseConfig:
         return self.model.cfg
 
+    @staticmethod
+    def train(config: str, samples, out, *, resume: bool = False, **overrides) -> dict:
+        """Train a UNIVERSE preset on ``samples`` (``vatools train universe --config PRESET``); see
+        :func:`.train.train`."""
+        from .train import train
+
+        return train(config, samples, out, resume=resume, **overrides)
+
     def predict(self, samples: Sequence[Sample], mode: str = "trajectory", steps: int | None = None,
                 seed: int | None = None) -> list[Prediction]:
         if mode not in MODES:

@@ -1,0 +1,37 @@
+"""``vatools pdms-aggregate``: re-aggregate a NAVSIM v1 PDMS CSV and check its average row."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("pdms-aggregate", help="re-aggregate a NAVSIM v1 PDMS CSV and check its average row")
+    p.add_argument("csv", help="a CSV written by NAVSIM's run_pdm_score (or by vatools)")
+    p.add_argument("--allow-missing", action="store_true",
+                   help="exclude failed scenes (valid=False) from the means, as NAVSIM does, instead of failing")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from vatools.metrics.pdms.navsim_csv import reaggregate
+    from vatools.tables import markdown_table
+
+    out = reaggregate(args.csv, allow_missing=args.allow_missing)
+    if args.json:
+        print(json.dumps({k: v for k, v in out.items() if k != "average_row"}, indent=2))
+    else:
+        print(f"{args.csv}: {out['n_scored']} scored, {out['n_failed']} failed (excluded)")
+        print(markdown_table(["column", "mean"], [[k, v] for k, v in out["metrics"].items()], digits=6))
+    if out["score_formula_violations"]:
+        print(f"rows whose score != NC*DAC*(5EP+5TTC+2C)/12: {out['score_formula_violations'][:10]}", file=sys.stderr)
+    if not out["has_average_row"]:
+        print("the file has no 'average' row to check", file=sys.stderr)
+    elif out["average_mismatch"]:
+        print(f"the file's average row disagrees with its rows: {out['average_mismatch']}", file=sys.stderr)
+        return 1
+    else:
+        print("the file's average row matches the re-aggregation")
+    return 1 if out["score_formula_violations"] else 0

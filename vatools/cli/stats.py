@@ -1,0 +1,43 @@
+"""``vatools stats``: reference statistics of a dataset's GT future frames (FID) or clips (FVD)."""
+
+from __future__ import annotations
+
+import sys
+
+from ._common import add_dataset_args, dataset_options
+
+
+def add_parser(sub) -> None:
+    from vatools.metrics import protocols
+
+    p = sub.add_parser("stats", help="reference statistics of a dataset's future frames or clips")
+    add_dataset_args(p)
+    p.add_argument("--protocol", default=protocols.default("fid"),
+                   choices=(*protocols.names("fid"), *protocols.names("fvd")), help="FID or FVD protocol")
+    p.add_argument("--frames", type=int, default=8, help="future frames per sample (default 8)")
+    p.add_argument("--device", default="auto", help="feature extraction device (auto: cuda if available)")
+    p.add_argument("--out", required=True, help="the .npz file to write")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from vatools.distributed import init_from_env
+    from vatools.features import fid_inception, i3d_tfhub
+    from vatools.runner import resolve_dataset
+    from vatools.video_stats import dataset_statistics
+
+    rank, world = init_from_env()
+    fvd = args.protocol.startswith("fvd")
+    extractor = (i3d_tfhub if fvd else fid_inception)(protocol=args.protocol, device=args.device)
+    loader = resolve_dataset(args.dataset, split=args.split, root=args.root, **dataset_options(args))
+    frames = extractor.frames if fvd else args.frames
+    result = dataset_statistics(loader, extractor, kind="clips" if fvd else "frames", frames=frames,
+                                metadata={"dataset": loader.name, "split": args.split}, rank=rank, world=world)
+    if rank != 0:
+        return 0
+    result.stats.save(args.out)
+    print(f"{args.out}: {result.stats.n} feature vectors of dimension {result.stats.dim} ({args.protocol})")
+    if result.skipped:
+        print(f"{len(result.skipped)} samples left out (fewer than {frames} future frames), e.g. "
+              + "; ".join(f"{t}: {why}" for t, why in result.skipped[:3]), file=sys.stderr)
+    return 0

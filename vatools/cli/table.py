@@ -1,0 +1,27 @@
+"""``vatools table``: paper-layout tables of run directories."""
+
+from __future__ import annotations
+
+from ._common import read_runs
+
+
+def add_parser(sub) -> None:
+    from vatools.tables import FORMATS, layouts
+
+    p = sub.add_parser("table", help="paper-layout tables of run directories (RUN_DIR or RUN_DIR=label)")
+    p.add_argument("runs", nargs="+", help="run directories, each optionally =label")
+    p.add_argument("--layout", default="planning", choices=tuple(layouts()), help="the table layout")
+    p.add_argument("--format", default="md", choices=FORMATS, help="Markdown, LaTeX (booktabs) or CSV")
+    p.add_argument("--out", default=None, help="also write the table to this file")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from vatools.tables import build_table, render_table
+
+    text = render_table(build_table(read_runs(args.runs), args.layout), args.format)
+    if args.out:
+        from vatools.atomic import atomic_write
+        atomic_write(args.out, text)
+    print(text, end="")
+    return 0

@@ -1,0 +1,104 @@
+"""The NAVSIM PDMS family: per-scene PDMS of the predicted 8-pose plans where the dataset supplies scenes.
+
+The dataset provides scenes through ``loader.pdm_scene(token)`` (:class:`~vatools.loaders.base.SupportsPDMScenes`:
+a raw record or a :class:`~vatools.metrics.pdms.PDMScene`, None for a sample without one, e.g. less than 5 s
+of future). Plans must be 8 poses at 0.5 s in the anchor's ego frame; other shapes are an error naming the
+token. The scores are means of per-scene values over the scored scenes (NAVSIM's average); NAVSIM's CSV
+goes to ``tables/pdms_navsim.csv``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from vatools.errors import PredictionsFileError
+from vatools.loaders.base import SupportsPDMScenes
+from vatools.metrics import pdms, protocols
+from vatools.metrics.pdms.navsim_csv import navsim_csv
+from vatools.results import metric_entry
+
+from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayout, metric_info
+
+NAVSIM_COLUMNS = (Column("pdms/no_at_fault_collisions", "NC", 100, 1),
+                  Column("pdms/drivable_area_compliance", "DAC", 100, 1),
+                  Column("pdms/time_to_collision_within_bound", "TTC", 100, 1), Column("pdms/comfort", "C", 100, 1),
+                  Column("pdms/ego_progress", "EP", 100, 1), Column("pdms", "PDMS", 100, 1))
+CSV_PATH = "tables/pdms_navsim.csv"
+#: scenes simulated per batch (the simulation is vectorised over a batch)
+CHUNK = 256
+
+
+@dataclass(frozen=True)
+class PdmsOptions:
+    """``protocol``: a PDMS protocol name (``protocols/pdms/``)."""
+
+    protocol: str = protocols.default("pdms")
+
+    def __post_init__(self):
+        protocols.load("pdms", self.protocol)
+
+
+class PdmsFamily(MetricFamily):
+    """NAVSIM PDM Score and its sub-scores (:mod:`vatools.metrics.pdms`)."""
+
+    name = "pdms"
+    requires = frozenset({"trajectory"})
+    Options = PdmsOptions
+    layouts = (TableLayout("navsim", "NAVSIM PDM Score and its sub-scores (x100)", NAVSIM_COLUMNS),)
+
+    def select(self, context: ScoringContext, samples: Sequence, predictions: Mapping):
+        if not isinstance(context.loader, SupportsPDMScenes):
+            return (f"dataset {context.dataset_name!r} provides no PDMS scenes (map polygons, route and GT "
+                    "objects)")
+        return super().select(context, samples, predictions)
+
+    def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
+        scenes, plans, not_eligible = [], [], []
+        for s in samples:
+            record = context.loader.pdm_scene(s.token)
+            if record is None:
+                not_eligible.append(s.token)
+                continue
+            p = predictions[s.token]
+            if abs(p.dt_s - pdms.AGENT_FRAME_DT_S) > 1e-9 or len(p.trajectory) < 8:
+                raise PredictionsFileError(f"PDMS needs 8 poses at 0.5 s, got {len(p.trajectory)} at {p.dt_s} s",
+                                           token=s.token, column="trajectory")
+            scenes.append(pdms.PDMScene.coerce(record))
+            plans.append(p.trajectory[:8])
+        results = []
+        for i in range(0, len(scenes), CHUNK):
+            results += pdms.score_scenes(scenes[i:i + CHUNK], plans[i:i + CHUNK], protocol=self.options.protocol)
+        acc = pdms.PDMSAccumulator(self.options.protocol)
+        acc.update(results)
+        return {"state": acc.state_dict(), "results": results, "not_eligible": not_eligible}
+
+    def merge(self, states: Sequence[dict]) -> FamilyResult:
+        results = [r for state in states for r in state["results"]]
+        not_eligible = sum(len(state["not_eligible"]) for state in states)
+        if not results:
+            return FamilyResult(skipped={"pdms": "no sample has a PDMS scene (NAVSIM scenes need 5 s of future)"})
+        acc = pdms.PDMSAccumulator(self.options.protocol)
+        for state in states:
+            part = pdms.PDMSAccumulator(self.options.protocol)
+            part.load_state_dict(state["state"])
+            acc.merge(part)
+        agg = acc.compute()
+        if agg["n_failed"]:
+            detail = "; ".join(f"{r.token}: {r.error}" for r in results if not r.valid)[:500]
+            raise PredictionsFileError(f"PDMS failed on {agg['n_failed']} scenes: {detail}")
+        record = protocols.load("pdms", self.options.protocol)
+        identity = protocols.identity(record)
+        unit, hib = metric_info(acc, "pdms")
+        metrics = {"pdms": metric_entry(agg["metrics"]["score"], unit=unit, higher_is_better=hib, n=agg["n_scored"],
+                                        protocol=identity, not_eligible=not_eligible)}
+        for name in pdms.RESULT_COLUMNS[:-1]:
+            metrics[f"pdms/{name}"] = metric_entry(agg["metrics"][name], unit=unit, higher_is_better=hib,
+                                                   n=agg["n_scored"], protocol=identity)
+        rows = {r.token: {"pdms": r.score, **{f"pdms_{c}": getattr(r, c) for c in pdms.RESULT_COLUMNS[:-1]},
+                          "pdms_gate": r.gate, "pdms_collision_track": r.collision_track,
+                          "pdms_collision_type": r.collision_type, "pdms_comfort_failed": ",".join(r.comfort_failed)}
+                for r in results}
+        protocol = {**identity, "reference": "PDM-Closed (vatools re-implementation)", "csv": CSV_PATH}
+        return FamilyResult(metrics=metrics, rows=rows, protocols={"pdms": protocol},
+                            files={CSV_PATH: navsim_csv(results)})
