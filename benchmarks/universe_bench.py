@@ -93,7 +93,7 @@ def main():
         print(json.dumps(out))
         return
     results = []
-    for i, (label, overrides, mode) in enumerate(ROWS):
+    for i, (label, _, mode) in enumerate(ROWS):
         common = [sys.executable, __file__, "--config", args.config, "--steps", str(args.steps), "--reps",
                   str(args.reps), "--threads", str(args.threads), "--_row", str(i)]
         inf = json.loads(subprocess.run(common, capture_output=True, text=True, check=True).stdout.splitlines()[-1])

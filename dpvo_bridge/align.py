@@ -29,6 +29,7 @@ import enum
 from typing import NamedTuple
 
 import numpy as np
+
 from vatools.metrics.errors import MetricError
 
 REL_TOL = 1e-12
@@ -39,13 +40,14 @@ class AlignmentError(MetricError):
 
 
 class AlignFlag(enum.IntFlag):
+    """Why an alignment is degenerate, per sample (bit flags; 0 = a regular fit)."""
     OK = 0
     TOO_FEW_POINTS = 1
     ESTIMATE_DEGENERATE = 2
     REFERENCE_DEGENERATE = 4
 
 
-class Alignment(str, enum.Enum):
+class Alignment(enum.StrEnum):
     """What an alignment may change.
 
     ``none``: identity. ``translation``: t only. ``se``: R, t (Umeyama without scale). ``sim``: s, R, t.
@@ -62,7 +64,8 @@ class Alignment(str, enum.Enum):
     ORIGIN_SIM = "origin_sim"
 
     @classmethod
-    def parse(cls, value) -> "Alignment":
+    def parse(cls, value) -> Alignment:
+        """An :class:`Alignment` from itself, its value, or the ``sim2``/``sim3`` shorthands."""
         if isinstance(value, Alignment):
             return value
         aliases = {"sim2": "sim", "sim3": "sim", "se2": "se", "se3": "se", "umeyama": "sim"}
@@ -125,7 +128,16 @@ def _spread_degenerate(centred, w, raw, used):
 
 
 def umeyama(src, dst, *, with_scale: bool = True, weights=None) -> UmeyamaResult:
-    """Fit ``dst ≈ s R src + t`` for ``(..., T, D)`` point sets (see the module docstring)."""
+    """Fit ``dst ≈ s R src + t`` for ``(..., T, D)`` point sets (see the module docstring).
+
+    Example:
+        >>> import numpy as np
+        >>> src = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]])
+        >>> dst = 2.0 * src @ np.array([[0.0, 1.0], [-1.0, 0.0]]) + [5.0, -1.0]   # rotated by 90 degrees
+        >>> r = umeyama(src, dst)
+        >>> round(float(r.s), 9), np.round(r.R, 9).tolist(), np.round(r.t, 9).tolist()
+        (2.0, [[0.0, -1.0], [1.0, 0.0]], [5.0, -1.0])
+    """
     return _fit(src, dst, Alignment.SIM if with_scale else Alignment.SE, weights)
 
 

@@ -20,15 +20,15 @@ origin, ``s = max(0, Σ x·y / Σ x·x)`` (``scale_only``): the VO track's axes 
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import numpy as np
 
 from vatools.metrics import exact_sum, protocols
+from vatools.metrics.errors import MetricError
 
 from .align import AlignFlag, Alignment, apply, fit, rotation_angle
-from vatools.metrics.errors import MetricError
 
 #: protocol name -> alignment (``protocols/consistency/<name>.json``), the default first
 PROTOCOLS = {name: protocols.load("consistency", name)["alignment"] for name in protocols.names("consistency")}
@@ -49,15 +49,28 @@ class ConsistencyResult:
 
     @property
     def included(self) -> np.ndarray:
+        """Which samples have a finite error (the others were excluded)."""
         return np.isfinite(self.per_sample)
 
     @property
     def mean(self) -> float:
+        """The mean over the included samples (NaN when none is)."""
         return float(np.nanmean(self.per_sample)) if self.included.any() else float("nan")
 
 
 def consistency_error(vo_xy, ref_xy, alignment="sim2", valid=None) -> ConsistencyResult:
-    """Align ``vo_xy`` to ``ref_xy`` per sample and return the mean L2 over the valid points."""
+    """Align ``vo_xy`` to ``ref_xy`` per sample and return the mean L2 over the valid points.
+
+    Example:
+        >>> import numpy as np
+        >>> ref = np.array([[[1.0, 0.0], [2.0, 0.1], [3.0, 0.3], [4.0, 0.6]]])
+        >>> r = consistency_error(0.25 * ref, ref)            # VO in its own scale: Sim(2) forgives it
+        >>> round(float(r.per_sample[0]), 9), round(float(r.s[0]), 6)
+        (0.0, 4.0)
+        >>> # reversed motion: the origin-anchored fit gives s = 0, the error is the mean distance from the origin
+        >>> round(float(consistency_error(-ref, ref, "scale_only").per_sample[0]), 3)
+        2.516
+    """
     vo = np.asarray(vo_xy, np.float64)
     ref = np.asarray(ref_xy, np.float64)
     if vo.ndim == 2:
@@ -80,8 +93,11 @@ def consistency_error(vo_xy, ref_xy, alignment="sim2", valid=None) -> Consistenc
 
 
 class ConsistencyAccumulator:
-    """Streaming mean of per-sample consistency errors; state: exact sum (units of 2**-1074, see
-    :mod:`vatools.metrics.exact_sum`), count and excluded count, so merged shards give identical means."""
+    """Streaming mean of per-sample consistency errors.
+
+    State: the exact sum (units of 2**-1074, see :mod:`vatools.metrics.exact_sum`), the count and the
+    excluded count, so merged shards give identical means.
+    """
 
     name = "consistency"
     unit = "m"
@@ -94,11 +110,13 @@ class ConsistencyAccumulator:
         self.reset()
 
     def reset(self) -> None:
+        """Forget every update."""
         self.sum = 0
         self.count = 0
         self.excluded = 0
 
     def update(self, vo_xy, ref_xy, valid=None) -> ConsistencyResult:
+        """Add a batch of tracks; returns its per-sample result."""
         r = consistency_error(vo_xy, ref_xy, self.alignment, valid)
         ok = r.included
         self.sum += exact_sum.scaled(r.per_sample[ok])
@@ -106,7 +124,8 @@ class ConsistencyAccumulator:
         self.excluded += int((~ok).sum())
         return r
 
-    def merge(self, other: "ConsistencyAccumulator") -> "ConsistencyAccumulator":
+    def merge(self, other: ConsistencyAccumulator) -> ConsistencyAccumulator:
+        """Add ``other``'s sums and counts (same alignment only); returns ``self``."""
         if other.alignment != self.alignment:
             raise MetricError("cannot merge consistency accumulators of different alignments")
         self.sum += other.sum
@@ -115,12 +134,15 @@ class ConsistencyAccumulator:
         return self
 
     def compute(self) -> float:
+        """The mean consistency error over every included sample (NaN when none is)."""
         return exact_sum.mean(self.sum, self.count)
 
     def state_dict(self) -> dict:
+        """The exact sum, counts and alignment, as JSON-safe values."""
         return {"alignment": self.alignment, "sum": self.sum, "count": self.count, "excluded": self.excluded}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`."""
         self.alignment = state["alignment"]
         self.sum, self.count, self.excluded = int(state["sum"]), int(state["count"]), int(state["excluded"])
 
@@ -132,6 +154,7 @@ def consistency_table(runs: Mapping[str, Mapping[str, Mapping[str, float]]], *,
     Args:
         runs: ``{row label: {dataset: {"sim2": value, "origin": value}}}``; the GT-reference row first.
         datasets: column order (default: first-seen order).
+        digits: decimals shown.
 
     Each cell shows the Sim(2) figure with the origin-anchored one beside it: ``0.123 / 0.456``.
     """
@@ -150,7 +173,7 @@ def consistency_table(runs: Mapping[str, Mapping[str, Mapping[str, float]]], *,
             finite = [v for v in values if v is not None and np.isfinite(v)]
             values.append(float(np.mean(finite)) if len(finite) == len(values) and finite else None)
             cells.append(values)
-        lines.append("| " + " | ".join([label, *[f"{fmt(a)} / {fmt(b)}" for a, b in zip(*cells)]]) + " |")
+        lines.append("| " + " | ".join([label, *[f"{fmt(a)} / {fmt(b)}" for a, b in zip(*cells, strict=True)]]) + " |")
     lines.append("")
     lines.append("Avg. L2 (m) after Sim(2) Umeyama alignment / after the origin-anchored, heading-fixed scale fit.")
     return "\n".join(lines)

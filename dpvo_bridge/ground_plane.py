@@ -13,6 +13,7 @@ translation, metres) cannot be removed on the VO side. It is added on the refere
 from __future__ import annotations
 
 import numpy as np
+
 from vatools.metrics.errors import MetricError
 
 

@@ -11,6 +11,7 @@ import tempfile
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 from vatools.metrics.errors import MetricError
 
 
@@ -59,9 +60,11 @@ def read_tum(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_tum(path, timestamps, T_wc) -> None:
+    """Write camera-to-world poses as a TUM file (``t x y z qx qy qz qw`` per line)."""
     T_wc = np.asarray(T_wc, np.float64)
     q = Rotation.from_matrix(T_wc[:, :3, :3]).as_quat()
-    lines = [" ".join(repr(float(v)) for v in (t, *p, *qq)) for t, p, qq in zip(timestamps, T_wc[:, :3, 3], q)]
+    lines = [" ".join(repr(float(v)) for v in (t, *p, *qq))
+             for t, p, qq in zip(timestamps, T_wc[:, :3, 3], q, strict=True)]
     _write_text(path, "\n".join(lines) + "\n")
 
 
@@ -74,6 +77,7 @@ def read_kitti(path) -> np.ndarray:
 
 
 def write_kitti(path, T_wc) -> None:
+    """Write camera-to-world poses as a KITTI file (the top 3 rows of each matrix per line)."""
     T_wc = np.asarray(T_wc, np.float64)
     lines = [" ".join(repr(float(v)) for v in T[:3, :].ravel()) for T in T_wc]
     _write_text(path, "\n".join(lines) + "\n")

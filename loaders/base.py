@@ -13,28 +13,38 @@ Optional capabilities a loader may have, declared as protocols the runner checks
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
-from collections.abc import Mapping
-from typing import Iterator, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
+
+import numpy as np
 
 from vatools.errors import ConfigError, DatasetError
+from vatools.schema import Sample
 
 ON_ERROR = ("raise", "skip")
 
 
 @runtime_checkable
 class SupportsPDMScenes(Protocol):
-    """A dataset with NAVSIM PDMS inputs: ``pdm_scene(token)`` returns a mapping with the fields of
-    :class:`vatools.metrics.pdms.PDMScene` (global frame; see that class), or None when the sample has no
-    scene (e.g. less than 5 s of future). Loaders return raw records and never import the scorer."""
+    """A dataset with NAVSIM PDMS inputs.
 
-    def pdm_scene(self, token: str) -> Mapping | None: ...
+    ``pdm_scene(token)`` returns a mapping with the fields of :class:`vatools.metrics.pdms.PDMScene`
+    (global frame; see that class), or None when the sample has no scene (e.g. less than 5 s of future).
+    Loaders return raw records and never import the scorer.
+    """
+
+    def pdm_scene(self, token: str) -> Mapping | None:
+        """The PDMS record of ``token`` (fields of ``PDMScene``, global frame), or None."""
 
 
 @runtime_checkable
 class DeclaresEgoBox(Protocol):
-    """A dataset that states its ego footprint: ``ego_box = {"length_m", "width_m", "offset_m"}`` (offset:
-    box centre ahead of the trajectory point), or None when it does not know it."""
+    """A dataset that states its ego footprint.
+
+    ``ego_box = {"length_m", "width_m", "offset_m"}`` (offset: box centre ahead of the trajectory point),
+    or None when the dataset does not know it.
+    """
 
     ego_box: Mapping | None
 
@@ -60,11 +70,12 @@ class SampleIndex(ABC):
         """Every token of the dataset (split), in order."""
 
     @abstractmethod
-    def _load(self, token: str):
+    def _load(self, token: str) -> Sample:
         """The :class:`~vatools.schema.Sample` of a known token (raises DatasetError for bad files)."""
 
     @property
     def failures(self) -> list[LoadFailure]:
+        """Samples that could not be loaded with ``on_error="skip"``: token, file and reason."""
         if not hasattr(self, "_failures"):
             self._failures: list[LoadFailure] = []
         return self._failures
@@ -77,14 +88,15 @@ class SampleIndex(ABC):
         keep = []
         for t in tokens:
             s = self._load(t)
-            if require_history and not (len(s.history_valid) and s.history_valid.all()):
+            history = np.asarray(s.history_valid, bool)
+            if require_history and not (len(history) and history.all()):
                 continue
             if require_future and not s.trajectory_valid.all():
                 continue
             keep.append(t)
         return keep
 
-    def get(self, token: str):
+    def get(self, token: str) -> Sample:
         """The sample of ``token``."""
         if token not in self._token_set():
             raise DatasetError(f"unknown token in {self.name} (split {getattr(self, 'split', None)!r})",
@@ -102,7 +114,7 @@ class SampleIndex(ABC):
     def __contains__(self, token: str) -> bool:
         return token in self._token_set()
 
-    def iter_samples(self, tokens=None) -> Iterator:
+    def iter_samples(self, tokens: Iterable[str] | None = None) -> Iterator[Sample]:
         """Samples of ``tokens`` (default all); failures are raised or recorded per ``on_error``."""
         if self.on_error not in ON_ERROR:
             raise ConfigError(f"on_error must be one of {ON_ERROR}, got {self.on_error!r}")
@@ -114,5 +126,5 @@ class SampleIndex(ABC):
                     raise
                 self.failures.append(LoadFailure(token, exc.path, exc.reason))
 
-    def __iter__(self) -> Iterator:
+    def __iter__(self) -> Iterator[Sample]:
         return self.iter_samples()

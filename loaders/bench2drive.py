@@ -26,8 +26,9 @@ import json
 import math
 import os
 import re
-from functools import cached_property, lru_cache
+from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,8 @@ FPS = 10
 STEP = 5                 # frames per 0.5 s step
 HISTORY = 4
 HORIZON = 8
-ROAD_OPTION = {1: "left", 2: "right", 3: "straight", 4: "straight", 5: "left", 6: "right", -1: "straight"}
+ROAD_OPTION: dict[Any, str] = {1: "left", 2: "right", 3: "straight", 4: "straight", 5: "left", 6: "right",
+                               -1: "straight"}
 AGENT_CLASSES = {"vehicle": "vehicle.car", "walker": "human.pedestrian.adult"}
 _STEM = re.compile(r"^(\d+)\.json\.gz$")
 
@@ -108,14 +110,23 @@ class Bench2DriveLoader(SampleIndex):
     def _anno_path(self, clip: str, frame: int) -> Path:
         return self.root / clip / "anno" / f"{frame:05d}.json.gz"
 
-    @lru_cache(maxsize=256)
+    #: annotation files kept decoded per loader (a window reads each frame's file several times)
+    ANNO_CACHE = 256
+
     def _anno(self, clip: str, frame: int) -> dict:
+        cache = self.__dict__.setdefault("_anno_cache", {})
+        if (clip, frame) in cache:
+            return cache[clip, frame]
         path = self._anno_path(clip, frame)
         try:
-            return json.loads(gzip.decompress(path.read_bytes()))
+            anno = json.loads(gzip.decompress(path.read_bytes()))
         except (OSError, EOFError, json.JSONDecodeError) as exc:
             raise DatasetError(f"cannot read the annotation ({exc})", path=str(path),
                                token=f"{clip}/{frame:05d}") from None
+        if len(cache) >= self.ANNO_CACHE:
+            cache.pop(next(iter(cache)))
+        cache[clip, frame] = anno
+        return anno
 
     def _ego_pose(self, clip: str, frame: int, token: str) -> np.ndarray:
         anno = self._anno(clip, frame)
@@ -150,7 +161,7 @@ class Bench2DriveLoader(SampleIndex):
             speed = (float(np.hypot(*global_to_ego_poses(self._ego_pose(clip, nxt, token), ego)[:2])) * FPS
                      if nxt is not None else 0.0)
         frames = []
-        for g in hist + [g for g, ok in zip(fut, valid) if ok]:
+        for g in hist + [g for g, ok in zip(fut, valid, strict=True) if ok]:
             p = str(self.root / clip / "camera" / "rgb_front" / f"{g:05d}.jpg")
             if self.verify == "exists" and not os.path.isfile(p):
                 raise DatasetError("frame file not found", path=p, token=token, field="frames")
@@ -175,7 +186,7 @@ class Bench2DriveLoader(SampleIndex):
 
     def _agents(self, clip, frames, valid, ego, token) -> AgentBoxes | None:
         per = []
-        for g, ok in zip(frames, valid):
+        for g, ok in zip(frames, valid, strict=True):
             rows = []
             if ok:
                 for b in self._anno(clip, g).get("bounding_boxes", [])[1:]:

@@ -11,6 +11,7 @@ are large (they agree to ~0.002° on real, nearly flat data):
 
 from __future__ import annotations
 
+import importlib
 import pickle
 
 import numpy as np
@@ -21,6 +22,7 @@ yaw_zyx = yaw_from_quaternion
 
 
 def yaw_pyquaternion(q) -> np.ndarray:
+    """Yaw of ``(..., 4)`` (w, x, y, z) quaternions by pyquaternion's ``yaw_pitch_roll[0]`` formula."""
     q = np.asarray(q, dtype=np.float64)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.arctan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -78,14 +80,15 @@ class RestrictedUnpickler(pickle.Unpickler):
     }
 
     def find_class(self, module, name):
+        """Resolve a global the pickle names, refusing everything outside the allowed set."""
         if (module, name) not in self.ALLOWED:
             raise pickle.UnpicklingError(f"refusing to load global {module}.{name}: only builtin containers and "
                                          "numpy arrays are allowed in dataset pickles")
         if module.startswith("numpy"):
             try:
-                from numpy._core import multiarray
+                multiarray = importlib.import_module("numpy._core.multiarray")
             except ImportError:  # numpy < 2
-                from numpy.core import multiarray
+                multiarray = importlib.import_module("numpy.core.multiarray")
             return getattr(multiarray, name) if name in ("_reconstruct", "scalar") else getattr(np, name)
         if module == "_codecs":
             import codecs

@@ -60,7 +60,8 @@ def sample_to_row(sample: Sample, root: Path, split: str | None) -> dict:
         "timestamp_us": sample.timestamp_us, "trajectory": sample.trajectory.tolist(),
         "trajectory_valid": sample.trajectory_valid.tolist(), "trajectory_dt_s": sample.trajectory_dt_s,
         "ego_velocity": sample.ego_velocity.tolist(),
-        "history_frames": [rel(r) for r in sample.history_frames], "history_valid": sample.history_valid.tolist(),
+        "history_frames": [rel(r) for r in sample.history_frames],
+        "history_valid": np.asarray(sample.history_valid).tolist(),
         "future_frames": [rel(r) for r in sample.future_frames], "frame_dt_s": sample.frame_dt_s,
         "history_poses": None if sample.history_poses is None else sample.history_poses.tolist(),
         "command": sample.command, "instruction": sample.instruction,
@@ -80,6 +81,7 @@ def sample_to_row(sample: Sample, root: Path, split: str | None) -> dict:
 
 
 def index_schema():
+    """The Arrow schema of ``index.parquet`` (one row per sample)."""
     import pyarrow as pa
 
     f64, vec = pa.float64(), pa.list_(pa.float64())

@@ -109,7 +109,7 @@ class NavsimLoader(SampleIndex):
 
     @cached_property
     def _scenes(self) -> dict[str, tuple[list[dict], int, str]]:
-        """token -> (frames of its log, index of the current frame, log path)."""
+        """Token -> (frames of its log, index of the current frame, log path)."""
         scenes = {}
         n = self.history + self.future
         for path in self._log_paths:
@@ -180,7 +180,8 @@ class NavsimLoader(SampleIndex):
                 raise DatasetError("frame file not found", path=p, token=token, field="frames")
             frame_paths.append(p)
         return Sample(
-            token=token, dataset=self.name, scene=str(current.get("log_name", "")), timestamp_us=times[self.history - 1],
+            token=token, dataset=self.name, scene=str(current.get("log_name", "")),
+            timestamp_us=times[self.history - 1],
             trajectory=traj, trajectory_valid=fut_valid, trajectory_dt_s=FRAME_DT_S, ego_velocity=dyn[:2],
             history_frames=tuple(frame_paths[:self.history]), history_valid=hist_valid,
             future_frames=tuple(frame_paths[self.history:self.history + n_valid]), frame_dt_s=FRAME_DT_S,
@@ -189,7 +190,8 @@ class NavsimLoader(SampleIndex):
                                 np.concatenate([[True], fut_valid]), ego, token, path),
             camera=self._camera(current, token, path),
             meta={"log_name": current.get("log_name"), "timestamp_gap": gap,
-                  "yaw_formula": "pyquaternion yaw_pitch_roll[0] (NAVSIM)", "map_location": current.get("map_location")})
+                  "yaw_formula": "pyquaternion yaw_pitch_roll[0] (NAVSIM)",
+                  "map_location": current.get("map_location")})
 
     def _camera(self, frame, token, path) -> Camera:
         cam = self._get(frame, "cams", token, path)[CAMERA]
@@ -218,7 +220,7 @@ class NavsimLoader(SampleIndex):
 
     def _agents(self, frames, valid, ego, token, path) -> AgentBoxes | None:
         per = [self._global_boxes(f, token, path) if ok else ([], [], None, None, None, None)
-               for f, ok in zip(frames, valid)]
+               for f, ok in zip(frames, valid, strict=True)]
         ids = sorted({t for p in per for t in p[0]})
         steps = TRAJECTORY_POSES + 1
         if not ids:
@@ -243,8 +245,11 @@ class NavsimLoader(SampleIndex):
     PDMS_FRAMES = 11
 
     def pdm_scene(self, token: str) -> dict | None:
-        """The raw PDMS record of ``token`` (the fields of :class:`vatools.metrics.pdms.PDMScene`, global frame),
-        or None when no map record exists for it or the log ends within 5 s."""
+        """The raw PDMS record of ``token``.
+
+        The fields of :class:`vatools.metrics.pdms.PDMScene` (global frame), or None when no map record exists
+        for the token or its log ends within 5 s.
+        """
         if self.maps_dir is None:
             return None
         record_path = self.maps_dir / f"{token}.json"

@@ -35,6 +35,7 @@ from collections import defaultdict
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def _split_table() -> dict[str, set[str]]:
     for name, spec in data.items():
         if name == "source":
             continue
-        numbers = []
+        numbers: list[int] = []
         for part in spec.split(","):
             a, _, b = part.partition("-")
             numbers += range(int(a), int(b or a) + 1)
@@ -114,17 +115,17 @@ class NuScenesLoader(SampleIndex):
             if split not in SPLITS:
                 raise ConfigError(f"unknown nuScenes split {split!r}; expected one of {SPLITS} or a list of "
                                  "scene names")
-            self.scene_names = _split_table()[split]
+            self.scene_names: set[str] | None = _split_table()[split]
         else:
             self.scene_names = None if split is None else set(split)
         self._index()
 
     # ------------------------------------------------------------------------------------ tables
-    def _read_tables(self) -> dict[str, dict[str, dict]]:
+    def _read_tables(self) -> dict[str, dict[Any, dict]]:
         folder = self.root / self.version
         if not folder.is_dir():
             raise DatasetError(f"no table folder {self.version!r} under the dataroot", path=str(folder))
-        tables = {}
+        tables: dict[str, dict[Any, dict]] = {}
         for name in TABLES:
             path = folder / f"{name}.json"
             if not path.exists():
@@ -149,7 +150,8 @@ class NuScenesLoader(SampleIndex):
     def _field(self, table: str, token: str, field: str):
         row = self.tables[table].get(token)
         if row is None:
-            raise DatasetError(f"links to a missing {table} record", path=str(self.root / self.version / f"{table}.json"),
+            raise DatasetError(f"links to a missing {table} record",
+                               path=str(self.root / self.version / f"{table}.json"),
                                token=token, field=field)
         if field not in row:
             raise DatasetError(f"{table} record lacks field {field!r}", token=token, field=field,

@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from .errors import MetricError
 
 STYLES = ("stp3", "uniad", "vad", "bevplanner")
@@ -37,11 +38,13 @@ STYLES = ("stp3", "uniad", "vad", "bevplanner")
 
 @dataclass(frozen=True)
 class Grid:
+    """A BEV occupancy grid: cell size and extent of one legacy raster style."""
     size: int
     dx: float
 
     @property
     def bx(self) -> float:
+        """The grid's lower x bound in metres (the centre of cell 0)."""
         return -self.size * self.dx / 2 + self.dx / 2
 
 
@@ -50,6 +53,7 @@ GRID_01 = Grid(1000, 0.1)
 
 
 def grid_of(style: str) -> Grid:
+    """The :class:`Grid` of raster style ``style``."""
     return GRID_01 if style == "bevplanner" else GRID_05
 
 
@@ -62,16 +66,19 @@ def footprint_cells(style: str, length: float, width: float, offset: float) -> n
     """``(C, 2)`` footprint cells ``(forward index, lateral index)`` of the ego rectangle at the origin."""
     g = grid_of(style)
     f = _strict_inside_cells((-length / 2 + offset - g.bx) / g.dx, (length / 2 + offset - g.bx) / g.dx)
-    l = _strict_inside_cells((-width / 2 - g.bx) / g.dx, (width / 2 - g.bx) / g.dx)
-    ff, ll = np.meshgrid(f, l, indexing="ij")
+    lat = _strict_inside_cells((-width / 2 - g.bx) / g.dx, (width / 2 - g.bx) / g.dx)
+    ff, ll = np.meshgrid(f, lat, indexing="ij")
     return np.stack([ff.ravel(), ll.ravel()], -1)
 
 
 def footprint_corner_cells(rc: np.ndarray) -> np.ndarray:
-    """The 4 corner cells of a rectangular footprint: every rule maps cells monotonically per axis (a
-    rotation then rounding or truncation), so these keep the row and column extremes of all cells."""
-    f, l = rc[:, 0], rc[:, 1]
-    return np.array([[f.min(), l.min()], [f.min(), l.max()], [f.max(), l.min()], [f.max(), l.max()]])
+    """The 4 corner cells of a rectangular footprint.
+
+    Every rule maps cells monotonically per axis (a rotation then rounding or truncation), so these keep
+    the row and column extremes of all cells.
+    """
+    f, lat = rc[:, 0], rc[:, 1]
+    return np.array([[f.min(), lat.min()], [f.min(), lat.max()], [f.max(), lat.min()], [f.max(), lat.max()]])
 
 
 def label_vertices(style: str, corners: np.ndarray) -> np.ndarray:
@@ -169,8 +176,10 @@ def _max4(a):
 
 def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, length: float, width: float,
                      offset: float) -> tuple[np.ndarray, np.ndarray]:
-    """A metric centre ``(..., 2)`` and radius ``(...)`` that contain every cell of the ego footprint at ``xy``,
-    after clipping to the grid (so that clipped footprints are found where their cells are)."""
+    """A metric centre ``(..., 2)`` and radius ``(...)`` around the ego footprint's cells at ``xy``.
+
+    They contain every cell after clipping to the grid, so clipped footprints are found where their cells are.
+    """
     g = grid_of(style)
     theta = np.zeros(xy.shape[:-1]) if heading is None else heading
     centre = xy + offset * np.stack([np.cos(theta), np.sin(theta)], -1)
@@ -183,8 +192,11 @@ def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, len
 
 
 def agent_discs(agent_boxes: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Indices ``(n, a, t)`` of the active boxes with their centres ``(K, 2)`` and radii ``(K,)`` (float32),
-    computed once and shared by the queries of one conventions object."""
+    """The active agent boxes as indices, centres and radii (float32), computed once.
+
+    Indices ``(n, a, t)``, centres ``(K, 2)`` and radii ``(K,)``, shared by the queries of one conventions
+    object.
+    """
     n, a, t = np.nonzero(active)
     boxes = agent_boxes[n, a, t]
     return n, a, t, boxes[:, :2].astype(np.float32), (0.5 * np.hypot(boxes[:, 3], boxes[:, 4])).astype(np.float32)
@@ -198,9 +210,12 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
         style: the raster style (labels are drawn with its vertex rule).
         agent_boxes: ``(N, A, T, 5)`` boxes ``(x, y, yaw, length, width)`` in the ego frame.
         active: ``(N, A, T)`` boxes drawn at that step.
-        centre, radius: ``(N, T, 2)`` / ``(N, T)``: a disc (metres, ego frame) containing each query's cells.
+        centre: ``(N, T, 2)`` centre of a disc (metres, ego frame) containing each query's cells.
+        radius: ``(N, T)`` radius of that disc.
         cells_of: ``cells_of(n_idx, t_idx, corners_only) -> (P, C, 2)`` query cells ``(row, col)`` of those
             queries; with ``corners_only`` a subset with the same row/column extremes (for bounding boxes).
+        max_canvas_cells: the largest tile canvas drawn at once (memory bound).
+        discs: :func:`agent_discs` of the same boxes when already computed (shared between queries).
 
     Returns:
         ``(N, T)`` hits; queries with no agent nearby are False without their cells being computed.

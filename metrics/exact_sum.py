@@ -11,12 +11,14 @@ from __future__ import annotations
 from fractions import Fraction
 
 import numpy as np
+from numpy.typing import ArrayLike
+
 from .errors import MetricError
 
 EXPONENT = 1074
 
 
-def scaled(values) -> int:
+def scaled(values: ArrayLike) -> int:
     """The exact sum of ``values`` in units of 2**-1074."""
     total = 0
     for x in np.asarray(values, np.float64).ravel().tolist():
@@ -28,5 +30,10 @@ def scaled(values) -> int:
 
 
 def mean(total: int, count: int) -> float:
-    """``total`` (units of 2**-1074) / ``count``, correctly rounded; NaN for no values."""
+    """``total`` (units of 2**-1074) / ``count``, correctly rounded; NaN for no values.
+
+    Example:
+        >>> mean(scaled([0.1] * 10), 10), sum([0.1] * 10) / 10       # a float running sum drifts
+        (0.1, 0.09999999999999999)
+    """
     return float(Fraction(total, count << EXPONENT)) if count else float("nan")

@@ -31,6 +31,7 @@ def protocol(name: str) -> dict:
 
 
 def check_uint8_images(images) -> torch.Tensor:
+    """``images`` as a uint8 ``(B, H, W, 3)`` tensor, or an error naming the dtype and shape."""
     arr = images if isinstance(images, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(images))
     if arr.dtype != torch.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
         raise MetricError(f"images must be uint8 (B, H, W, 3) RGB, got {arr.dtype} {tuple(arr.shape)}")
@@ -43,8 +44,11 @@ def preprocess(images, protocol_name: str = "fid_tf1_bilinear") -> torch.Tensor:
 
 
 class InceptionFeatures:
-    """2048-d FID features of uint8 images, in batches, on ``device``; ``protocol`` and ``weights_sha256``
-    identify the features (:meth:`identity` is what :class:`~vatools.metrics.frechet.GaussianStats` carries)."""
+    """2048-d FID features of uint8 images, in batches, on ``device``.
+
+    ``protocol`` and ``weights_sha256`` identify the features (:meth:`identity` is what
+    :class:`~vatools.metrics.frechet.GaussianStats` carries).
+    """
 
     def __init__(self, state_dict: dict, *, protocol_name: str = "fid_tf1_bilinear", device: str = "cpu",
                  batch_size: int = 32, weights_sha256: str | None = None):
@@ -56,10 +60,12 @@ class InceptionFeatures:
         self.net = load_fid_inception(state_dict).to(device)
 
     def identity(self) -> dict:
+        """``{name, version, weights_sha256}``: what these features are."""
         return {**protocols.identity(self.record), "weights_sha256": self.weights_sha256}
 
     @torch.no_grad()
     def __call__(self, images) -> np.ndarray:
+        """2048-d features ``(B, 2048)`` (float64) of uint8 images ``(B, H, W, 3)``."""
         images = check_uint8_images(images)
         out = []
         for i in range(0, len(images), self.batch_size):

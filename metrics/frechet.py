@@ -40,8 +40,8 @@ class GaussianStats:
     def __init__(self, dim: int | None = None, *, protocol: dict | None = None, keep_features: bool = False):
         self.n = 0
         self.dim = dim
-        self.mean = None if dim is None else np.zeros(dim)
-        self.m2 = None if dim is None else np.zeros((dim, dim))
+        self.mean: np.ndarray = np.zeros(dim or 0)
+        self.m2: np.ndarray = np.zeros((dim or 0, dim or 0))
         self.protocol = dict(protocol or {})
         self.keep_features = bool(keep_features)
         self._rows: list[np.ndarray] = []
@@ -63,7 +63,7 @@ class GaussianStats:
             raise MetricError("these statistics keep no feature rows (create them with keep_features=True)")
         return np.concatenate(self._rows) if self._rows else np.zeros((0, self.dim or 0))
 
-    def update(self, features) -> "GaussianStats":
+    def update(self, features) -> GaussianStats:
         """Add a batch ``(B, d)`` of features."""
         x = np.asarray(features, np.float64)
         if x.ndim != 2:
@@ -85,7 +85,7 @@ class GaussianStats:
         other.m2 = xc.T @ xc
         return self._merge_moments(other)
 
-    def _merge_moments(self, other: "GaussianStats") -> "GaussianStats":
+    def _merge_moments(self, other: GaussianStats) -> GaussianStats:
         if other.n == 0:
             return self
         if self.n == 0:
@@ -98,7 +98,7 @@ class GaussianStats:
         self.n = n
         return self
 
-    def merge(self, other: "GaussianStats") -> "GaussianStats":
+    def merge(self, other: GaussianStats) -> GaussianStats:
         """Merge ``other`` into these statistics in place; returns ``self``.
 
         Raises:
@@ -122,11 +122,13 @@ class GaussianStats:
 
     @property
     def cov(self) -> np.ndarray:
+        """The unbiased covariance ``M2 / (n - 1)``."""
         if self.n < 2:
             raise MetricError(f"a covariance needs at least 2 samples, have {self.n}")
         return self.m2 / (self.n - 1)
 
     def state_dict(self) -> dict:
+        """``n``, ``dim``, ``mean``, ``m2``, the protocol (and the feature rows when kept)."""
         state = {"n": self.n, "dim": self.dim, "mean": self.mean, "m2": self.m2, "protocol": dict(self.protocol),
                  "keep_features": self.keep_features}
         if self.keep_features:
@@ -136,12 +138,17 @@ class GaussianStats:
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` (arrays or the nested lists JSON turns them into)."""
         dim = state.get("dim")
-        self.__init__(dim, protocol=state.get("protocol"), keep_features=state.get("keep_features", False))
+        self.n, self.dim = 0, dim
+        self.protocol = dict(state.get("protocol") or {})
+        self.keep_features = bool(state.get("keep_features", False))
+        self._rows = []
+        self._init(dim or 0)
+        self.dim = dim
         self.n = int(state["n"])
         if dim is not None:
             self.mean = np.asarray(state["mean"], np.float64).reshape(dim)
             self.m2 = np.asarray(state["m2"], np.float64).reshape(dim, dim)
-        if self.keep_features and self.n:
+        if self.keep_features and self.n and dim is not None:
             self._rows = [np.asarray(state["features"], np.float64).reshape(self.n, dim)]
 
     def save(self, path) -> None:
@@ -161,7 +168,8 @@ class GaussianStats:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path) -> "GaussianStats":
+    def load(cls, path) -> GaussianStats:
+        """Statistics saved by :meth:`save` (numpy arrays only, no pickle)."""
         with np.load(path, allow_pickle=False) as z:
             missing = {"n", "mean", "m2"} - set(z.files)
             if missing:
@@ -215,6 +223,13 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2) -> float:
 
 def frechet_distance(a: GaussianStats, b: GaussianStats) -> float:
     """Fréchet distance between two :class:`GaussianStats` (warns when n <= d: rank-deficient covariance).
+
+    Example:
+        >>> import numpy as np
+        >>> x = np.random.default_rng(0).normal(size=(500, 3))
+        >>> a, b = GaussianStats().update(x), GaussianStats().update(x + [1.0, 0.0, 0.0])
+        >>> round(frechet_distance(a, b), 6)                  # a shifted mean: |mu_a - mu_b|^2 = 1
+        1.0
 
     Raises:
         ProtocolMismatchError: ``a`` and ``b`` carry different protocols or weights.

@@ -67,10 +67,12 @@ class I3DFeatures:
         self.net = load_i3d(state_dict).to(device)
 
     def identity(self) -> dict:
+        """``{name, version, weights_sha256}``: what these features are."""
         return {**protocols.identity(self.record), "weights_sha256": self.weights_sha256}
 
     @torch.no_grad()
     def __call__(self, clips) -> np.ndarray:
+        """Features ``(B, 400)`` or ``(B, 1024)`` (float64) of uint8 clips ``(B, T, H, W, 3)``."""
         out = []
         for i in range(0, len(clips), self.batch_size):
             x = preprocess(clips[i:i + self.batch_size], self.protocol).to(self.device)

@@ -11,11 +11,15 @@ an edge or a corner do not. ``point_in_box`` is strict in the same way (a point 
 from __future__ import annotations
 
 import numpy as np
+
 from .errors import MetricError
 
 
 def box_corners(cx, cy, yaw, length, width) -> np.ndarray:
-    """``(..., 4, 2)`` corners, counter-clockwise from rear-right: (-l/2, -w/2), (l/2, -w/2), (l/2, w/2), (-l/2, w/2)."""
+    """``(..., 4, 2)`` corners, counter-clockwise from rear-right.
+
+    (-l/2, -w/2), (l/2, -w/2), (l/2, w/2), (-l/2, w/2).
+    """
     cx, cy, yaw, length, width = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (cx, cy, yaw, length, width)))
     c, s = np.cos(yaw), np.sin(yaw)
     dl = np.array([-0.5, 0.5, 0.5, -0.5])
@@ -33,6 +37,12 @@ def boxes_overlap(a, b, *, touching: bool = False) -> np.ndarray:
     For each of the four candidate axes (the two edge normals of each box) the boxes' projections must
     overlap by a positive amount; the test is exact for rectangles. ``touching=True`` also counts boxes
     that only share boundary points (shapely's ``intersects``, which NAVSIM uses).
+
+    Example:
+        >>> car = [0.0, 0.0, 0.0, 4.0, 2.0]                    # (x, y, yaw, length, width)
+        >>> bool(boxes_overlap(car, [4.0, 0.0, 0.0, 4.0, 2.0])), bool(boxes_overlap(car, [4.0, 0.0, 0.0, 4.0, 2.0],
+        ...                                                                       touching=True))
+        (False, True)
     """
     a = np.asarray(a, np.float64)
     b = np.asarray(b, np.float64)

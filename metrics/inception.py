@@ -16,16 +16,19 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
 from .errors import MetricError
 
 
 class BasicConv2d(nn.Module):
+    """Conv2d (no bias) + BatchNorm (eps 1e-3) + ReLU."""
     def __init__(self, cin, cout, **kw):
         super().__init__()
         self.conv = nn.Conv2d(cin, cout, bias=False, **kw)
         self.bn = nn.BatchNorm2d(cout, eps=0.001)
 
     def forward(self, x):
+        """The block's output for ``(B, C, H, W)`` input."""
         return F.relu(self.bn(self.conv(x)))
 
 
@@ -34,6 +37,7 @@ def _avg_pool(x):
 
 
 class InceptionA(nn.Module):
+    """Mixed_5b-5d (average-pool branch without the zero padding)."""
     def __init__(self, cin, pool_features):
         super().__init__()
         self.branch1x1 = BasicConv2d(cin, 64, kernel_size=1)
@@ -45,12 +49,14 @@ class InceptionA(nn.Module):
         self.branch_pool = BasicConv2d(cin, pool_features, kernel_size=1)
 
     def forward(self, x):
+        """The concatenated branch outputs."""
         return torch.cat([self.branch1x1(x), self.branch5x5_2(self.branch5x5_1(x)),
                           self.branch3x3dbl_3(self.branch3x3dbl_2(self.branch3x3dbl_1(x))),
                           self.branch_pool(_avg_pool(x))], 1)
 
 
 class InceptionB(nn.Module):
+    """Mixed_6a (grid reduction)."""
     def __init__(self, cin):
         super().__init__()
         self.branch3x3 = BasicConv2d(cin, 384, kernel_size=3, stride=2)
@@ -59,11 +65,13 @@ class InceptionB(nn.Module):
         self.branch3x3dbl_3 = BasicConv2d(96, 96, kernel_size=3, stride=2)
 
     def forward(self, x):
+        """The concatenated branch outputs."""
         return torch.cat([self.branch3x3(x), self.branch3x3dbl_3(self.branch3x3dbl_2(self.branch3x3dbl_1(x))),
                           F.max_pool2d(x, 3, stride=2)], 1)
 
 
 class InceptionC(nn.Module):
+    """Mixed_6b-6e (factorised 7x7 convolutions)."""
     def __init__(self, cin, c7):
         super().__init__()
         self.branch1x1 = BasicConv2d(cin, 192, kernel_size=1)
@@ -78,6 +86,7 @@ class InceptionC(nn.Module):
         self.branch_pool = BasicConv2d(cin, 192, kernel_size=1)
 
     def forward(self, x):
+        """The concatenated branch outputs."""
         b7 = self.branch7x7_3(self.branch7x7_2(self.branch7x7_1(x)))
         d = x
         for layer in (self.branch7x7dbl_1, self.branch7x7dbl_2, self.branch7x7dbl_3, self.branch7x7dbl_4,
@@ -87,6 +96,7 @@ class InceptionC(nn.Module):
 
 
 class InceptionD(nn.Module):
+    """Mixed_7a (grid reduction)."""
     def __init__(self, cin):
         super().__init__()
         self.branch3x3_1 = BasicConv2d(cin, 192, kernel_size=1)
@@ -97,6 +107,7 @@ class InceptionD(nn.Module):
         self.branch7x7x3_4 = BasicConv2d(192, 192, kernel_size=3, stride=2)
 
     def forward(self, x):
+        """The concatenated branch outputs."""
         b = x
         for layer in (self.branch7x7x3_1, self.branch7x7x3_2, self.branch7x7x3_3, self.branch7x7x3_4):
             b = layer(b)
@@ -104,6 +115,7 @@ class InceptionD(nn.Module):
 
 
 class InceptionE(nn.Module):
+    """Mixed_7b/7c (expanded filter banks; 7c's pool branch is a max pool)."""
     def __init__(self, cin, max_pool: bool):
         super().__init__()
         self.max_pool = max_pool
@@ -118,6 +130,7 @@ class InceptionE(nn.Module):
         self.branch_pool = BasicConv2d(cin, 192, kernel_size=1)
 
     def forward(self, x):
+        """The concatenated branch outputs."""
         b3 = self.branch3x3_1(x)
         d = self.branch3x3dbl_2(self.branch3x3dbl_1(x))
         pool = F.max_pool2d(x, 3, stride=1, padding=1) if self.max_pool else _avg_pool(x)
@@ -149,6 +162,7 @@ class FIDInceptionV3(nn.Module):
         self.fc = nn.Linear(2048, 1008)
 
     def forward(self, x, logits: bool = False):
+        """Pool features ``(B, 2048)`` of ``(B, 3, 299, 299)`` input; with ``logits``, also the 1008 logits."""
         x = self.Conv2d_2b_3x3(self.Conv2d_2a_3x3(self.Conv2d_1a_3x3(x)))
         x = F.max_pool2d(x, 3, stride=2)
         x = self.Conv2d_4a_3x3(self.Conv2d_3b_1x1(x))
@@ -171,7 +185,8 @@ _TF_BRANCHES = {
           "tower_2.conv": "branch_pool"},
     "B": {"conv": "branch3x3", "tower.conv": "branch3x3dbl_1", "tower.conv_1": "branch3x3dbl_2",
           "tower.conv_2": "branch3x3dbl_3"},
-    "C": {"conv": "branch1x1", "tower.conv": "branch7x7_1", "tower.conv_1": "branch7x7_2", "tower.conv_2": "branch7x7_3",
+    "C": {"conv": "branch1x1", "tower.conv": "branch7x7_1", "tower.conv_1": "branch7x7_2",
+          "tower.conv_2": "branch7x7_3",
           "tower_1.conv": "branch7x7dbl_1", "tower_1.conv_1": "branch7x7dbl_2", "tower_1.conv_2": "branch7x7dbl_3",
           "tower_1.conv_3": "branch7x7dbl_4", "tower_1.conv_4": "branch7x7dbl_5", "tower_2.conv": "branch_pool"},
     "D": {"tower.conv": "branch3x3_1", "tower.conv_1": "branch3x3_2", "tower_1.conv": "branch7x7x3_1",

@@ -28,14 +28,14 @@ the 1/2/3 s values. Collision values are fractions (tables multiply by 100).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
 from . import bev_raster, exact_sum, protocols
-from .geometry import boxes_overlap, headings_from_waypoints, point_in_box
 from .errors import MetricError
+from .geometry import boxes_overlap, headings_from_waypoints, point_in_box
 
 #: nuScenes category names (v1.0); anything else is an error.
 NUSCENES_CATEGORIES = (
@@ -126,16 +126,19 @@ class PlanningConventions:
         return int(round(max(self.horizons_s) / self.dt_s))
 
     def steps_of(self, horizon_s: float) -> int:
+        """The step index (1-based count) of ``horizon_s``."""
         return int(round(horizon_s / self.dt_s))
 
     def to_dict(self) -> dict:
+        """Every field as JSON-safe values (the record written into results)."""
         d = dataclasses.asdict(self)
         d["horizons_s"] = list(self.horizons_s)
         d["occupancy_classes"] = list(self.occupancy_classes)
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "PlanningConventions":
+    def from_dict(cls, d: Mapping) -> PlanningConventions:
+        """Conventions from :meth:`to_dict`'s record (unknown fields are an error)."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
@@ -143,13 +146,14 @@ class PlanningConventions:
         return cls(**d)
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> "PlanningConventions":
+    def preset(cls, name: str, **overrides) -> PlanningConventions:
         """A named preset (``protocols/planning/<name>.json``), optionally with fields overridden."""
         record = protocols.load("planning", name)
         record.pop("default", None)
         return dataclasses.replace(cls.from_dict(record), **overrides)
 
     def counts_as_obstacle(self, category: str) -> bool:
+        """Whether agents of ``category`` are obstacles under these conventions."""
         return any(category.startswith(c) if c.endswith(".") else category == c for c in self.occupancy_classes)
 
 
@@ -187,7 +191,7 @@ def _as_conventions(conventions) -> PlanningConventions:
 def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
     def arr(name, value, shape, dtype=np.float64):
         a = np.asarray(value, dtype=dtype)
-        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
             want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
             raise MetricError(f"{name}: expected shape {want}, got {a.shape}")
         return a
@@ -207,8 +211,8 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
     if not np.isfinite(gt[valid]).all():
         n, k = np.argwhere(~np.isfinite(gt).all(-1) & valid)[0]
         raise MetricError(f"gt_xy: non-finite value at a valid step: sample {n}, step {k} (shape {gt.shape})")
-    yaws = []
-    for name, y, ref in (("pred_yaw", pred_yaw, pred), ("gt_yaw", gt_yaw, gt)):
+    yaws: list[np.ndarray | None] = []
+    for name, y in (("pred_yaw", pred_yaw), ("gt_yaw", gt_yaw)):
         if y is None:
             yaws.append(None)
             continue
@@ -243,7 +247,8 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
     used = a_valid.any(-1)
     if (used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1))).any():
         n, a = np.argwhere(used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1)))[0]
-        raise MetricError(f"agents['size']: sample {n}, agent {a} has size {a_size[n, a].tolist()} (shape {a_size.shape})")
+        raise MetricError(f"agents['size']: sample {n}, agent {a} has size {a_size[n, a].tolist()} "
+                          f"(shape {a_size.shape})")
     unknown = set(cat.ravel().tolist()) - set(NUSCENES_CATEGORIES) - {""}
     bad = np.isin(cat, list(unknown)) if unknown else np.zeros(cat.shape, bool)
     bad |= (cat == "") & used
@@ -334,8 +339,11 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bo
 
 def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
                        gt_yaw=None) -> tuple[dict, PlanningConventions]:
-    """Per-sample ``(N, T)`` arrays: ``l2`` (NaN at invalid steps), ``box_collision``, ``point_collision``
-    (after GT masking if the conventions mask), ``gt_box_collision``, ``valid``; plus ``yaw_source``."""
+    """Per-sample ``(N, T)`` arrays of L2 and collisions under ``conventions``.
+
+    ``l2`` (NaN at invalid steps), ``box_collision``, ``point_collision`` (after GT masking if the
+    conventions mask), ``gt_box_collision``, ``valid``; plus ``yaw_source``.
+    """
     conv = _as_conventions(conventions)
     T = conv.num_steps
     pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid) = _check_inputs(
@@ -359,8 +367,10 @@ def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools
 
 
 class OpenLoopAccumulator:
-    """Streaming open-loop metrics: exact sums (:mod:`~vatools.metrics.exact_sum`) and integer counts per
-    horizon, merged by addition, so any sharding gives bit-identical results.
+    """Streaming open-loop metrics with exact sums and integer counts per horizon.
+
+    Sums are exact (:mod:`~vatools.metrics.exact_sum`) and merge by addition, so any sharding gives
+    bit-identical results.
 
     ``update`` takes the same arguments as :func:`open_loop_metrics` and returns its per-sample arrays;
     ``compute`` returns the summary; ``merge`` adds another accumulator's state (shards on any executor).
@@ -376,6 +386,7 @@ class OpenLoopAccumulator:
         self.reset()
 
     def reset(self) -> None:
+        """Forget every update."""
         self.sums: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self.num_samples = 0
@@ -387,6 +398,7 @@ class OpenLoopAccumulator:
         self.counts[key] = self.counts.get(key, 0) + int(used.sum())
 
     def update(self, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None, gt_yaw=None) -> dict:
+        """Add a batch (arguments as :func:`open_loop_metrics`); returns its per-sample arrays."""
         per, conv = per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, conventions=self.conventions,
                                        pred_yaw=pred_yaw, gt_yaw=gt_yaw)
         valid = per["valid"]
@@ -420,7 +432,8 @@ class OpenLoopAccumulator:
         per["used"] = used_any
         return per
 
-    def merge(self, other: "OpenLoopAccumulator") -> "OpenLoopAccumulator":
+    def merge(self, other: OpenLoopAccumulator) -> OpenLoopAccumulator:
+        """Add ``other``'s sums and counts (same conventions only); returns ``self``."""
         if other.conventions != self.conventions:
             raise MetricError("cannot merge accumulators with different planning conventions")
         for k, v in other.sums.items():
@@ -432,6 +445,7 @@ class OpenLoopAccumulator:
         return self
 
     def compute(self) -> dict:
+        """The summary of every update so far (see :func:`open_loop_metrics`)."""
         conv = self.conventions
         out: dict = {}
         for k in sorted(self.sums):
@@ -448,10 +462,10 @@ class OpenLoopAccumulator:
         col_key = {"per_step": "collision_at", "average_to_t": "collision_avg_to",
                    "any_to_t": "collision_any_to"}[conv.collision_counting]
         reported = {}
-        for h, t in zip(conv.horizons_s, tags):
+        for h, t in zip(conv.horizons_s, tags, strict=True):
             reported[f"L2@{h:g}s"] = out[f"{l2_key}_{t}"]
         reported["L2@avg"] = out[f"{l2_key}_avg"]
-        for h, t in zip(conv.horizons_s, tags):
+        for h, t in zip(conv.horizons_s, tags, strict=True):
             reported[f"Col@{h:g}s"] = out[f"{col_key}_{t}"]
         reported["Col@avg"] = out[f"{col_key}_avg"]
         out["reported"] = reported
@@ -459,11 +473,13 @@ class OpenLoopAccumulator:
         return out
 
     def state_dict(self) -> dict:
+        """The exact sums, counts and conventions, as JSON-safe values."""
         return {"conventions": self.conventions.to_dict(), "sums": dict(self.sums), "counts": dict(self.counts),
                 "num_samples": self.num_samples, "num_used": self.num_used,
                 "num_gt_collisions": self.num_gt_collisions}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`."""
         self.conventions = PlanningConventions.from_dict(state["conventions"])
         self.sums = {k: int(v) for k, v in state["sums"].items()}
         self.counts = dict(state["counts"])

@@ -42,7 +42,7 @@ def resize_bicubic_pil(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     out = np.empty((*arr.shape[:-2], *size), np.float32)
     for idx in np.ndindex(arr.shape[:-2]):
         img = Image.fromarray(arr[idx].astype(np.float32), mode="F")
-        out[idx] = np.asarray(img.resize((size[1], size[0]), resample=Image.BICUBIC))
+        out[idx] = np.asarray(img.resize((size[1], size[0]), resample=Image.Resampling.BICUBIC))
     return torch.from_numpy(out).to(x.device)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+import tiny_features
 from conftest import FID_WHEEL
 from vatools.metrics import fid, fvd
 from vatools.metrics.i3d import load_numpy_pickle
@@ -114,27 +115,22 @@ def test_uint8_contract():
         fid.protocol("fid_magic")
 
 
-def test_evaluate_scores_fid_and_fvd_of_model_videos(imported_weights):
+def test_evaluate_scores_fid_and_fvd_of_model_videos():
     # the oracle's video is the GT itself: both distances are ~0 (identical feature sets), with the protocols
-    # and weights hashes recorded; a trajectory-only model skips them with the reason
+    # and weights hashes recorded; the wiring runs on the tiny extractor (the networks have their own tests)
     from vatools import evaluate
 
+    tiny_features.register()
     r = evaluate("ground_truth", "synthetic", mode="joint", dataset_options={"scenes": 3, "seed": 5},
-                 consistency_max_samples=1, video_max_samples=3)
+                 consistency_max_samples=1, video_max_samples=3,
+                 family_options={"video": tiny_features.TINY_VIDEO_OPTIONS})
     assert r.metrics["fid"]["protocol"]["name"] == "fid_tf1_bilinear"
     assert r.metrics["fvd"]["protocol"]["name"] == "fvd_tfhub_8f"
     assert r.metrics["fid"]["n"] == 24 and r.metrics["fvd"]["n"] == 3
-    # identical sets: 0 up to round-off, which with n = 24 << d = 2048 (a rank-deficient covariance) is about
-    # 1e-7 of the covariance trace (measured -7e-5 for FID)
-    assert abs(r.value("fid")) < 1e-3 and abs(r.value("fvd")) < 1e-3
-    assert r.metrics["fid"]["rank_deficient"]
-    assert len(r.metrics["fid"]["weights_sha256"]) == 64
-
-
-def test_demo_check_moves_the_right_way(imported_weights):
-    from vatools.demo import video_quality_check
-    from vatools.synthetic.loader import SyntheticLoader
-
-    samples = list(SyntheticLoader(scenes=6, seed=3))
-    vq = video_quality_check(samples, clips_per_set=3)
-    assert vq["fid"][1] > vq["fid"][0] and vq["fvd"][1] > vq["fvd"][0]
+    # identical sets: 0 up to round-off in the trace of the covariance square roots
+    # (FVD: n = 3 clips << d = 32 features, a rank-deficient covariance: measured -2.7e-5)
+    assert abs(r.value("fid")) < 1e-6 and abs(r.value("fvd")) < 1e-3
+    # KID draws its two subsets independently, so equal sets do not give 0 (shared rows weigh in the cross term)
+    assert r.metrics["kid"]["subset_size"] == 24 and r.metrics["kid"]["subsets"] == 100 and r.metrics["kid"]["std"] > 0
+    assert r.metrics["fid"]["rank_deficient"] is False and r.metrics["fvd"]["rank_deficient"] is True
+    assert r.metrics["fid"]["weights_sha256"] == "0" * 63 + "1"

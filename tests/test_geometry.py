@@ -50,8 +50,10 @@ def test_point_in_box_matches_shapely(cx, cy, yaw, length, width, px, py):
 
 def test_sat_broadcasts():
     rng = np.random.default_rng(1)
-    ego = np.c_[rng.normal(size=(4, 3, 2)).reshape(-1, 2), np.zeros(12), np.full(12, 4.0), np.full(12, 2.0)].reshape(4, 3, 5)
-    agents = np.c_[rng.normal(size=(4 * 7, 2)) * 3, rng.uniform(-3, 3, 28), np.full(28, 4.0), np.full(28, 2.0)].reshape(4, 7, 5)
+    ego = np.c_[rng.normal(size=(4, 3, 2)).reshape(-1, 2), np.zeros(12), np.full(12, 4.0),
+                np.full(12, 2.0)].reshape(4, 3, 5)
+    agents = np.c_[rng.normal(size=(4 * 7, 2)) * 3, rng.uniform(-3, 3, 28), np.full(28, 4.0),
+                   np.full(28, 2.0)].reshape(4, 7, 5)
     grid = boxes_overlap(ego[:, :, None], agents[:, None])
     loop = np.array([[[boxes_overlap(ego[n, t], agents[n, a]) for a in range(7)] for t in range(3)] for n in range(4)])
     assert grid.shape == (4, 3, 7) and np.array_equal(grid, loop)

@@ -31,3 +31,14 @@ def test_namespaced_packages_only():
 def test_python_dash_m():
     r = subprocess.run([sys.executable, "-m", "vatools", "--version"], capture_output=True, text=True, check=True)
     assert r.stdout.startswith("vatools ")
+
+
+def test_the_version_has_one_source():
+    from importlib import metadata
+
+    import vatools
+
+    # pyproject.toml reads the version from vatools.__version__ (dynamic), so the two cannot drift apart
+    assert metadata.version("vatools") == vatools.__version__
+    r = subprocess.run([sys.executable, "-m", "vatools", "--version"], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == f"vatools {vatools.__version__}"

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import SHARED_REAL
 from vatools.errors import DatasetError
 from vatools.frames import global_to_ego_poses, rotate_points
 from vatools.loaders.bench2drive import Bench2DriveLoader
@@ -20,8 +21,6 @@ from vatools.loaders.nuscenes import NuScenesLoader, _split_table
 from vatools.synthetic.export import _token, write_bench2drive, write_navsim, write_nuscenes
 from vatools.synthetic.samples import default_camera, scene_samples
 from vatools.synthetic.world import make_scene
-
-from conftest import SHARED_REAL
 
 CAMERA = default_camera(160, 96)
 ATOL = 1e-9

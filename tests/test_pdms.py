@@ -15,8 +15,7 @@ from shapely.geometry import box
 from vatools.metrics import pdms
 from vatools.metrics.pdms.comfort import COMFORT_CHECKS, comfort_checks, comfort_signals
 from vatools.metrics.pdms.navsim_csv import NavsimCsvError, navsim_csv, reaggregate
-from vatools.metrics.pdms.simulation import (HEADING, VX, X, Y, interpolate_trajectory, relative_to_absolute,
-                                             simulate)
+from vatools.metrics.pdms.simulation import HEADING, VX, X, Y, interpolate_trajectory, relative_to_absolute, simulate
 
 ROAD = {"roadblock": [box(-60, -5.25, 400, 5.25)],
         "lane": {"L0": box(-60, -1.75, 400, 1.75), "L1": box(-60, 1.75, 400, 5.25)}}
@@ -31,7 +30,7 @@ def frames(objects=()):
         t = i * 0.5
         rows = [(tid, kind, fx(t), fy(t), 0.0, length, width, v[0], v[1])
                 for tid, kind, fx, fy, length, width, v in objects]
-        cols = list(zip(*rows)) if rows else [()] * 9
+        cols = list(zip(*rows, strict=True)) if rows else [()] * 9
         out.append(pdms.AgentFrame(np.array(cols[0], dtype=object), np.array(cols[1], dtype=object),
                                    *(np.array(c, float) for c in cols[2:])))
     return out
@@ -244,7 +243,10 @@ def test_comfort_signals_match_scipy_with_the_effective_windows():
     states[..., 2] = np.angle(np.exp(1j * states[..., 2]))
     sig = comfort_signals(states)
     heading = np.unwrap(states[..., 2], axis=-1)                         # equal to NAVSIM's unwrap for small steps
-    r = lambda x: np.round(x, 8)
+
+    def r(x):
+        return np.round(x, 8)
+
     np.testing.assert_array_equal(sig["lon_acceleration"], r(savgol_filter(states[..., 5], 41, 2, axis=-1)))
     np.testing.assert_array_equal(sig["lon_jerk"], r(savgol_filter(r(savgol_filter(states[..., 5], 8, 2, axis=-1)),
                                                                    41, 2, deriv=1, delta=0.1, axis=-1)))
@@ -347,8 +349,8 @@ def test_batched_scoring_equals_scene_by_scene():
     scenes = [scene(token=f"s{i}", v0=v, objects=[lead] if i % 2 else []) for i, v in enumerate([4.0, 8.0, 12.0])]
     plans = [straight_plan(v) for v in (4.0, 8.0, 12.0)]
     batched = pdms.score_scenes(scenes, plans)
-    single = [pdms.score_scene(s, p) for s, p in zip(scenes, plans)]
-    for a, b in zip(batched, single):
+    single = [pdms.score_scene(s, p) for s, p in zip(scenes, plans, strict=True)]
+    for a, b in zip(batched, single, strict=True):
         assert a.row() == b.row()
 
 
@@ -371,4 +373,4 @@ def test_pdm_closed_reference_and_synthetic_pdms():
     assert all(0.5 < r.progress_m / r.reference_progress_m < 2.0 for r in gt)
     # a plan that stops dead brakes hard from the logged speed: less progress, lower scores
     still = pdms.score_scenes([scenes[t] for t in tokens], [np.zeros((8, 3))] * len(tokens))
-    assert all(s.ego_progress < 0.5 and s.score < g.score for s, g in zip(still, gt))
+    assert all(s.ego_progress < 0.5 and s.score < g.score for s, g in zip(still, gt, strict=True))

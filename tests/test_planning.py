@@ -11,8 +11,13 @@ import numpy as np
 import pytest
 
 from vatools.metrics import bev_raster
-from vatools.metrics.planning import (PRESETS, OpenLoopAccumulator, PlanningConventions, open_loop_metrics,
-                                      per_sample_metrics)
+from vatools.metrics.planning import (
+    PRESETS,
+    OpenLoopAccumulator,
+    PlanningConventions,
+    open_loop_metrics,
+    per_sample_metrics,
+)
 
 T = 6
 
@@ -266,7 +271,8 @@ def test_tiled_raster_equals_full_grid_reference(preset):
     a_xy = xy[:, None, :1] + rng.uniform(-12, 25, (N, A, 1, 2)) + rng.normal(0, 1.5, (N, A, T + 1, 2))
     a_yaw = rng.uniform(-np.pi, np.pi, (N, A, T + 1))
     size = np.stack([rng.uniform(0.5, 12, (N, A)), rng.uniform(0.5, 3, (N, A))], -1)
-    cats = np.array(["vehicle.car", "human.pedestrian.adult", "vehicle.truck"], dtype=object)[rng.integers(3, size=(N, A))]
+    cats = np.array(["vehicle.car", "human.pedestrian.adult", "vehicle.truck"],
+                    dtype=object)[rng.integers(3, size=(N, A))]
     valid = rng.random((N, A, T + 1)) < 0.85
     active = _agent_active(conv, cats, valid)
     boxes = np.concatenate([a_xy, a_yaw[..., None], np.broadcast_to(size[:, :, None], (N, A, T + 1, 2))], -1)
@@ -292,7 +298,8 @@ def random_batch(seed, N=40, A=9):
     xy = gt[:, None, :1] + rng.uniform(-8, 20, (N, A, 1, 2)) + np.zeros((N, A, T + 1, 2))
     agents = {"xy": xy, "yaw": rng.uniform(-3, 3, (N, A, T + 1)),
               "size": np.stack([rng.uniform(1, 6, (N, A)), rng.uniform(0.5, 2.5, (N, A))], -1),
-              "category": np.array(["vehicle.car", "human.pedestrian.adult"], dtype=object)[rng.integers(2, size=(N, A))],
+              "category": np.array(["vehicle.car", "human.pedestrian.adult"],
+                                   dtype=object)[rng.integers(2, size=(N, A))],
               "valid": rng.random((N, A, T + 1)) < 0.9}
     return pred, gt, valid, agents, rng.uniform(-0.3, 0.3, (N, T))
 
@@ -327,7 +334,7 @@ def test_inputs_are_not_mutated():
         arr.setflags(write=False)  # a write would raise
     for preset in PRESETS:
         open_loop_metrics(pred, gt, valid, agents, conventions=preset, pred_yaw=yaw)
-    for a, b in zip((pred, gt, valid, yaw), copies[:4]):
+    for a, b in zip((pred, gt, valid, yaw), copies[:4], strict=True):
         assert np.array_equal(a, b)
     for k, v in agents.items():
         assert np.array_equal(v, copies[4][k])
@@ -336,10 +343,12 @@ def test_inputs_are_not_mutated():
 @pytest.mark.parametrize("mutate, match", [
     (lambda a: a.update(pred_xy=np.zeros((3, T, 2))), r"pred_xy: expected shape \(2, \*, 2\), got \(3, 6, 2\)"),
     (lambda a: a["pred_xy"].__setitem__((1, 2, 0), np.nan), "pred_xy: non-finite value at sample 1, step 2"),
-    (lambda a: a["agents"]["category"].__setitem__((0, 1), "vehicle.spaceship"), "unknown category 'vehicle.spaceship'"),
+    (lambda a: a["agents"]["category"].__setitem__((0, 1), "vehicle.spaceship"),
+     "unknown category 'vehicle.spaceship'"),
     (lambda a: a.update(agents={}), "agents: empty"),
     (lambda a: a["agents"].pop("yaw"), r"agents: missing keys \['yaw'\]"),
-    (lambda a: a["agents"]["xy"].__setitem__((0, 0, 3, 1), np.inf), "agents: non-finite box at sample 0, agent 0, step 3"),
+    (lambda a: a["agents"]["xy"].__setitem__((0, 0, 3, 1), np.inf),
+     "agents: non-finite box at sample 0, agent 0, step 3"),
     (lambda a: a.update(gt_valid=np.ones((2, 5), bool)), r"gt_valid: expected shape \(2, 6\)"),
 ])
 def test_bad_input_errors(mutate, match):

@@ -3,11 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from vatools.errors import RunDirectoryError
-
 from vatools import evaluate, score
 from vatools.cli import main
-from vatools.errors import PredictionsFileError
+from vatools.errors import PredictionsFileError, RunDirectoryError
 from vatools.io import read_predictions, write_predictions
 from vatools.results import read_run
 
@@ -38,7 +36,7 @@ def test_ground_truth_scores_zero(tmp_path):
 def test_constant_velocity_grows_with_horizon(tmp_path):
     r = evaluate("constant_velocity", "synthetic", dataset_options=OPTS)
     values = [r.value(f"l2_at_{t}s") for t in (1, 2, 3)]
-    assert values[0] > 0 and all(b > a for a, b in zip(values, values[1:]))
+    assert values[0] > 0 and all(b > a for a, b in zip(values, values[1:], strict=False))
     # any-collision-up-to-t can only grow with t
     cols = [r.value(f"collision_any_to_{t}s") for t in (1, 2, 3)]
     assert cols == sorted(cols)

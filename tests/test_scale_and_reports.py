@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from vatools.errors import RunDirectoryError
-
 from vatools.registry import models
 from vatools.results import read_run
 from vatools.runner import evaluate, score
@@ -70,7 +69,7 @@ def test_sharding_does_not_change_planning_sums(synthetic_samples):
     whole = family.merge([family.shard(context, synthetic_samples, preds)]).metrics
     # uneven shards merged in reverse order: a float running sum would differ in the last bits
     cuts = [0, 5, 17, 40, len(synthetic_samples)]
-    parts = [family.shard(context, synthetic_samples[a:b], preds) for a, b in zip(cuts, cuts[1:])][::-1]
+    parts = [family.shard(context, synthetic_samples[a:b], preds) for a, b in zip(cuts, cuts[1:], strict=False)][::-1]
     merged = family.merge(parts).metrics
     assert merged == whole
 

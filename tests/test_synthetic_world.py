@@ -13,9 +13,9 @@ def test_same_seed_same_samples():
     a = world_samples(11, 4)
     b = world_samples(11, 4)
     assert [s.token for s in a] == [s.token for s in b]
-    assert all(sample_differences(x, y) == [] for x, y in zip(a, b))
+    assert all(sample_differences(x, y) == [] for x, y in zip(a, b, strict=True))
     c = world_samples(12, 4)
-    assert any(not np.array_equal(x.trajectory, y.trajectory) for x, y in zip(a, c))
+    assert any(not np.array_equal(x.trajectory, y.trajectory) for x, y in zip(a, c, strict=True))
 
 
 def test_sample_conventions(synthetic_samples):

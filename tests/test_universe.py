@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from vatools.plugins.universe import Universe, UniverseConfig, UniverseModel
-from vatools.plugins.universe import flow
+from vatools.plugins.universe import Universe, UniverseConfig, UniverseModel, flow
 from vatools.plugins.universe.dit import visibility_matrix
 
 
@@ -164,11 +163,11 @@ def test_plugin_predicts_every_mode_and_does_not_depend_on_the_batch(synthetic_s
     together = m.predict(s, mode="joint")
     alone = [m.predict([x], mode="joint")[0] for x in s]
     # the noise is per sample, so only float32 matmul blocking (which depends on the batch size) differs
-    for a, b in zip(together, alone):
+    for a, b in zip(together, alone, strict=True):
         np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-5)
         assert np.abs(a.video.astype(int) - b.video.astype(int)).max() <= 1
     traj = m.predict(s, mode="trajectory")
-    for a, b in zip(traj, together):
+    for a, b in zip(traj, together, strict=True):
         np.testing.assert_array_equal(a.trajectory, b.trajectory)   # trajectory-only == joint, end to end
     video = m.predict(s[:1], mode="video")[0]
     assert video.trajectory is None and video.video.shape == (8, s[0].camera.height, s[0].camera.width, 3)

@@ -25,7 +25,8 @@ def wan_root(tmp_path_factory):
     vae = diffusers.AutoencoderKLWan(base_dim=16, z_dim=z, dim_mult=[1, 2, 4, 4], num_res_blocks=1,
                                      temperal_downsample=[False, True, True], is_residual=True, in_channels=12,
                                      out_channels=12, patch_size=2, scale_factor_spatial=16,
-                                     latents_mean=list(np.linspace(-0.5, 0.5, z)), latents_std=list(np.linspace(1, 2, z)))
+                                     latents_mean=list(np.linspace(-0.5, 0.5, z)),
+                                     latents_std=list(np.linspace(1, 2, z)))
     vae.save_pretrained(root / "vae")
     vocab = {"<pad>": 0, "</s>": 1, "<unk>": 2, "turn": 3, "left": 4, "go": 5, "straight": 6}
     tok = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
@@ -103,7 +104,7 @@ def test_wan_transformer_weights_load_into_the_dit_and_compute_the_same():
         rotary = wan.rope(z)
         angles = torch.cat([dit._positions()["C"][:-1], dit._positions()["V"]])   # frames 0 and 1
         ours, theirs = x.clone(), x.clone()
-        for blk_ours, blk_wan in zip(dit.backbones[0].blocks, wan.blocks):
+        for blk_ours, blk_wan in zip(dit.backbones[0].blocks, wan.blocks, strict=True):
             m = blk_ours.modulation + mod
             q, k, v = blk_ours.qkv(ours, m, angles)
             ours = blk_ours.finish(ours, torch.nn.functional.scaled_dot_product_attention(q, k, v), m,

@@ -8,10 +8,11 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Union
+from typing import Any
 
-Content = Union[bytes, str, Callable[[Any], None]]
+Content = bytes | str | Callable[[Any], None]
 
 
 def _default_mode() -> int:

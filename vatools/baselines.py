@@ -6,12 +6,12 @@ own entry points, exactly as a third-party model would be.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from .schema import Prediction, Sample
 from .errors import ConfigError
+from .schema import Prediction, Sample
 
 
 class ConstantVelocityModel:
@@ -30,6 +30,7 @@ class ConstantVelocityModel:
         self.dt_s = dt_s
 
     def predict(self, samples: Sequence[Sample], mode: str = "trajectory") -> list[Prediction]:
+        """Straight-line predictions at each sample's ego velocity (``trajectory`` mode only)."""
         _check_mode(self, mode)
         out = []
         for s in samples:
@@ -43,13 +44,17 @@ class ConstantVelocityModel:
 
 
 class GroundTruthModel:
-    """Returns each sample's GT future: the trajectory (zero displacement), and in ``video``/``joint`` mode the
-    GT future frames — which makes video-action consistency of this oracle the paper's GT-reference row."""
+    """An oracle that returns each sample's GT future.
+
+    The trajectory (zero displacement), and in ``video``/``joint`` mode the GT future frames, which makes
+    the video-action consistency of this oracle the paper's GT-reference row.
+    """
 
     name = "ground_truth"
     modes = ("trajectory", "video", "joint")
 
     def predict(self, samples: Sequence[Sample], mode: str = "trajectory") -> list[Prediction]:
+        """Each sample's GT future (and in video/joint modes its GT future frames)."""
         _check_mode(self, mode)
         out = []
         for s in samples:

@@ -120,8 +120,12 @@ def degrade(frames: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.clip(out + rng.normal(0, 12, out.shape), 0, 255).astype(np.uint8)
 
 
-def video_quality_check(samples, *, clips_per_set: int = 8, device: str = "auto") -> dict:
+def video_quality_check(samples, *, clips_per_set: int = 8, device: str = "auto", fid_features=None,
+                        fvd_features=None) -> dict:
     """``{"fid": (GT vs GT, GT vs degraded), "fvd": (...)}`` on two disjoint sets of GT future clips.
+
+    ``fid_features`` / ``fvd_features`` are extractor factories ``(protocol, device) -> extractor``
+    (default: the standard networks).
 
     Raises:
         WeightsError: the FID/FVD weights are not imported.
@@ -137,10 +141,12 @@ def video_quality_check(samples, *, clips_per_set: int = 8, device: str = "auto"
     if len(full) < 2 * clips_per_set:
         raise DatasetError(f"need {2 * clips_per_set} samples with 8 future frames, have {len(full)}")
     clips = [np.stack([load_frame(f) for f in s.future_frames[:8]]) for s in full]
-    groups = (clips[:clips_per_set], clips[clips_per_set:], [degrade(c, i) for i, c in enumerate(clips[:clips_per_set])])
+    groups = (clips[:clips_per_set], clips[clips_per_set:],
+              [degrade(c, i) for i, c in enumerate(clips[:clips_per_set])])
     out = {}
-    for name, extractor, kind in (("fid", fid_inception(device=device), "frames"),
-                                  ("fvd", i3d_tfhub(protocol="fvd_tfhub_8f", device=device), "clips")):
+    fid_extractor = (fid_features or fid_inception)(protocol="fid_tf1_bilinear", device=device)
+    fvd_extractor = (fvd_features or i3d_tfhub)(protocol="fvd_tfhub_8f", device=device)
+    for name, extractor, kind in (("fid", fid_extractor, "frames"), ("fvd", fvd_extractor, "clips")):
         stats = [feature_statistics([(str(i), lambda c=c: c) for i, c in enumerate(group)], extractor, kind=kind,
                                     frames=8, desc=name).stats for group in groups]
         with warnings.catch_warnings():

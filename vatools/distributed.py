@@ -37,8 +37,7 @@ def reduce_stats(stats):
     if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
         return stats
     parts = [None] * dist.get_world_size()
-    payload = (stats.n, stats.dim, None if stats.mean is None else np.asarray(stats.mean, np.float64),
-               None if stats.m2 is None else np.asarray(stats.m2, np.float64))
+    payload = (stats.n, stats.dim, np.asarray(stats.mean, np.float64), np.asarray(stats.m2, np.float64))
     dist.all_gather_object(parts, payload)
     total = GaussianStats(protocol=stats.protocol)
     for n, dim, mean, m2 in parts:

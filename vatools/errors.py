@@ -51,6 +51,7 @@ class PredictionsFileError(VatoolsError):
 
     @property
     def column(self) -> str | None:
+        """The column concerned, if any (the ``field`` of the base class)."""
         return self.field
 
 

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
+
 from .errors import ConfigError
 
 EXECUTORS = ("serial", "local", "ray")
@@ -22,9 +24,11 @@ class SerialExecutor:
     workers = 1
 
     def map(self, fn: Callable, jobs: Sequence) -> list:
+        """``fn`` over ``jobs`` in this process, in order."""
         return [fn(job) for job in jobs]
 
     def close(self) -> None:
+        """Nothing to release."""
         pass
 
 
@@ -37,6 +41,7 @@ class LocalExecutor:
         self.workers = max(1, int(workers or os.cpu_count() or 1))
 
     def map(self, fn: Callable, jobs: Sequence) -> list:
+        """``fn`` over ``jobs`` in a process pool, results in job order."""
         if self.workers == 1 or len(jobs) <= 1:
             return [fn(job) for job in jobs]
         method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
@@ -44,6 +49,7 @@ class LocalExecutor:
             return pool.map(fn, jobs, chunksize=1)
 
     def close(self) -> None:
+        """Nothing to release (each map has its own pool)."""
         pass
 
 
@@ -71,10 +77,12 @@ class RayExecutor:
         self.workers = int(ray.cluster_resources().get("CPU", 1))
 
     def map(self, fn: Callable, jobs: Sequence) -> list:
+        """``fn`` over ``jobs`` as Ray tasks, results in job order."""
         task = self._ray.remote(fn)
         return self._ray.get([task.remote(job) for job in jobs])
 
     def close(self) -> None:
+        """Shut down the Ray instance this executor started (if any)."""
         if self._started:
             self._ray.shutdown()
             self._started = False

@@ -26,9 +26,9 @@ import json
 import math
 import os
 from collections import Counter
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -69,6 +69,7 @@ class ValidationReport:
 
     @property
     def ok(self) -> bool:
+        """Whether the file has no problem and no expected token is missing."""
         return not self.problems and not self.missing_tokens
 
     def lines(self) -> list[str]:

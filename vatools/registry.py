@@ -16,9 +16,10 @@ called with keyword options (``create_model("constant_velocity")``); it returns 
 from __future__ import annotations
 
 import difflib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Any, Callable, Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from .errors import RegistryError
 
@@ -30,7 +31,8 @@ class WorldActionModel(Protocol):
     name: str
     modes: tuple[str, ...]
 
-    def predict(self, samples: Sequence[Any], mode: str = "trajectory") -> list[Any]: ...
+    def predict(self, samples: Sequence[Any], mode: str = "trajectory") -> list[Any]:
+        """One prediction per sample, in order, for ``mode``."""
 
 
 @runtime_checkable
@@ -50,12 +52,15 @@ class CheckpointedModel(Protocol):
 
 @runtime_checkable
 class TrainableModel(Protocol):
-    """Optional, on the registered class or factory: ``train(config, samples, out, *, resume, **overrides)``
-    trains the model and returns a record with ``checkpoint``, ``sha256`` and ``final_loss``
-    (``vatools train MODEL``)."""
+    """Optional, on the registered class or factory: a trainer for ``vatools train MODEL``.
+
+    ``train(config, samples, out, *, resume, **overrides)`` trains the model and returns a record with
+    ``checkpoint``, ``sha256`` and ``final_loss``.
+    """
 
     def train(self, config: str, samples: Sequence[Any], out: Any, *, resume: bool = False,
-              **overrides: Any) -> dict: ...
+              **overrides: Any) -> dict:
+        """Train ``config`` on ``samples`` into ``out``; returns the training record."""
 
 
 @dataclass(frozen=True)
@@ -103,10 +108,12 @@ class Registry:
         self._loaded.pop(name, None)
 
     def unregister(self, name: str) -> None:
+        """Remove an in-process registration."""
         self._local.pop(name, None)
         self._loaded.pop(name, None)
 
     def names(self) -> list[str]:
+        """Every registered name (entry points and in-process)."""
         return sorted(set(self._scan()) | set(self._local))
 
     def __contains__(self, name: str) -> bool:

@@ -19,6 +19,7 @@ MAX_BEV = 4
 
 
 def plot_name(token: str, kind: str = "bev") -> str:
+    """A file name for the ``kind`` plot of ``token`` (unsafe characters replaced)."""
     return f"{kind}_{re.sub(r'[^A-Za-z0-9_.-]', '_', token)}.png"
 
 

@@ -21,9 +21,10 @@ import json
 import math
 import os
 import subprocess
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from .atomic import atomic_write, atomic_write_json
 from .errors import RunDirectoryError
@@ -36,6 +37,7 @@ PREDICTIONS = "predictions.parquet"
 
 
 def vatools_version() -> str:
+    """The installed vatools version."""
     from . import __version__
 
     return __version__
@@ -58,6 +60,7 @@ def token_list_sha256(tokens: Iterable[str]) -> str:
 
 
 def file_sha256(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    """The sha256 (hex) of the file at ``path``, read in chunks."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(chunk), b""):
@@ -103,18 +106,21 @@ class RunResult:
 
     @property
     def metrics(self) -> dict:
+        """The summary's metric records by name."""
         return self.summary["metrics"]
 
     def value(self, name: str):
+        """The value of metric ``name``."""
         return self.summary["metrics"][name]["value"]
 
 
 def new_summary(*, model: dict, dataset: dict, protocols: dict, config: dict) -> dict:
+    """A new summary with the versions, the git commit and the run's records (no metrics yet)."""
     return {
         "schema_version": SCHEMA_VERSION,
         "vatools_version": vatools_version(),
         "git_sha": git_sha(),
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "model": model,
         "dataset": dataset,
         "protocols": protocols,
@@ -125,6 +131,7 @@ def new_summary(*, model: dict, dataset: dict, protocols: dict, config: dict) ->
 
 
 def write_per_sample(path: Path, rows: Sequence[dict]) -> None:
+    """Write per-sample rows as Parquet (the union of their columns), atomically."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -141,6 +148,7 @@ def write_per_sample(path: Path, rows: Sequence[dict]) -> None:
 
 
 def read_per_sample(path: str | os.PathLike) -> list[dict]:
+    """The rows of a ``per_sample.parquet``."""
     import pyarrow.parquet as pq
 
     return pq.read_table(path).to_pylist()
@@ -158,6 +166,7 @@ def write_run(out_dir: str | os.PathLike, result: RunResult) -> Path:
 
 
 def read_run(run_dir: str | os.PathLike) -> RunResult:
+    """A finished run directory's summary and per-sample rows."""
     run_dir = Path(run_dir)
     summary_path = run_dir / SUMMARY
     if not summary_path.exists():

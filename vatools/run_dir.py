@@ -47,8 +47,10 @@ def peak_rss_mb() -> float | None:
 
 
 def check_out(out, overwrite: bool) -> Path | None:
-    """The run directory ``out``; a finished run there is refused unless ``overwrite`` (which also drops an
-    unfinished run's shards)."""
+    """The run directory ``out``, refusing a finished run there unless ``overwrite``.
+
+    ``overwrite`` also drops an unfinished run's shards.
+    """
     if out is None:
         return None
     out = Path(out)
@@ -99,7 +101,7 @@ def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", b
         if len(preds) != len(batch):
             raise PredictionsFileError(f"model {model.name!r} returned {len(preds)} predictions for {len(batch)} "
                                        "samples")
-        for s, p in zip(batch, preds):
+        for s, p in zip(batch, preds, strict=True):
             if p.token != s.token:
                 raise PredictionsFileError(f"model {model.name!r} returned token {p.token!r} for this sample",
                                            token=s.token)
@@ -110,9 +112,11 @@ def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", b
 
 
 def videos_to_files(predictions: Mapping[str, Prediction], out: Path, samples=()) -> dict:
-    """Predictions whose video is an array get it written to ``videos/<token>.mp4`` (the interchange file holds
-    paths, not pixels; scoring in ``evaluate`` uses the arrays, ``score`` of the file the MP4s); the others are
-    returned unchanged."""
+    """Predictions whose video is an array, with it written to ``videos/<token>.mp4``.
+
+    The interchange file holds paths, not pixels (scoring in ``evaluate`` uses the arrays, ``score`` of the
+    file the MP4s); the other predictions are returned unchanged.
+    """
     import cv2
 
     dt = {s.token: s.frame_dt_s for s in samples}
@@ -138,8 +142,11 @@ def videos_to_files(predictions: Mapping[str, Prediction], out: Path, samples=()
 
 def finish(summary: dict, rows: list, predictions: Mapping[str, Prediction], out: Path | None, *,
            files: Mapping[str, str] = (), samples: Sequence[Sample] = ()) -> RunResult:
-    """The run's result; with ``out``, its directory: predictions, the families' files, the run files and
-    the report, then the unfinished run's shards are removed."""
+    """The run's result; with ``out``, its directory.
+
+    Writes the predictions, the families' files, the run files and the report, then removes the unfinished
+    run's shards.
+    """
     result = RunResult(summary, rows)
     if out is None:
         return result

@@ -231,8 +231,11 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
           device: str = "auto", video_quality: bool = True, video_max_samples: int | None = None,
           executor="serial", workers: int | None = None, address: str | None = None,
           dataset_options: dict | None = None, overwrite: bool = False) -> RunResult:
-    """Score a predictions file (or a ``{token: Prediction}`` mapping) against ``dataset``: the same metric
-    families as :func:`evaluate` (videos in the file are scored for consistency and video quality)."""
+    """Score a predictions file (or a ``{token: Prediction}`` mapping) against ``dataset``.
+
+    The same metric families as :func:`evaluate` run; videos in the file are scored for consistency and
+    video quality.
+    """
     out = check_out(out, overwrite)
     families, skipped = choose_families(metrics, family_options, planning=planning, pdms=pdms,
                                         consistency=consistency, vo_backend=vo_backend,

@@ -23,8 +23,9 @@ loader, model and plugin imports them from this one place.)
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ def _array(value, *, token, name, shape, dtype=np.float64, finite=True, where=No
         arr = np.array(value, dtype=dtype, copy=True)
     except (TypeError, ValueError) as exc:
         raise SchemaError(f"cannot convert to {np.dtype(dtype).name}: {exc}", token=token, field=name) from None
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)):
         want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         raise SchemaError(f"shape {arr.shape}, expected {want}", token=token, field=name)
     if finite and arr.dtype.kind == "f":
@@ -298,7 +299,7 @@ class Sample:
 def _frames_equal(a: tuple, b: tuple) -> bool:
     if len(a) != len(b):
         return False
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
             if not (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and np.array_equal(x, y)):
                 return False
@@ -349,7 +350,7 @@ def sample_differences(a: Sample, b: Sample, *, atol: float = 0.0) -> list[str]:
         diffs.append("drivable_area")
     elif a.drivable_area is not None:
         if len(a.drivable_area) != len(b.drivable_area) or not all(
-                close(p, q) for p, q in zip(a.drivable_area, b.drivable_area)):
+                close(p, q) for p, q in zip(a.drivable_area, b.drivable_area, strict=True)):
             diffs.append("drivable_area")
     return diffs
 

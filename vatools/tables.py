@@ -7,8 +7,8 @@ protocols (name and version).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from .errors import ConfigError
 
@@ -24,7 +24,7 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence], digits: int 
     """A Markdown table; numbers are formatted with ``digits`` decimals, None as an en dash."""
     cells = [[c if isinstance(c, str) else _fmt(c, digits) for c in row] for row in rows]
     widths = [max(len(str(h)), *(len(r[i]) for r in cells)) if cells else len(str(h)) for i, h in enumerate(header)]
-    line = lambda items: "| " + " | ".join(str(x).ljust(w) for x, w in zip(items, widths)) + " |"  # noqa: E731
+    line = lambda items: "| " + " | ".join(str(x).ljust(w) for x, w in zip(items, widths, strict=True)) + " |"  # noqa: E731
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(header), sep, *(line(r) for r in cells)])
 
@@ -41,6 +41,7 @@ class PaperTable:
 
 
 def run_label(summary: dict) -> str:
+    """The row label of a run: the model's label or name, with the mode unless it is ``trajectory``."""
     label = summary["model"].get("label") or summary["model"]["name"]
     mode = summary.get("config", {}).get("mode")
     return label if mode in (None, "trajectory") else f"{label} ({mode})"
@@ -148,7 +149,7 @@ def _efficiency_table(runs) -> PaperTable:
 
 
 def render_table(table: PaperTable, fmt: str = "md") -> str:
-    """``table`` as Markdown (best in bold, caption below), LaTeX (booktabs, ``\\textbf``) or CSV."""
+    r"""``table`` as Markdown (best in bold, caption below), LaTeX (booktabs, ``\textbf``) or CSV."""
     if fmt not in FORMATS:
         raise ConfigError(f"unknown format {fmt!r}; expected one of {FORMATS}")
 

@@ -7,15 +7,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import load_frame
 from .errors import MediaError, MissingFileError
+from .schema import load_frame
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
 
 def load_clip(video) -> list[np.ndarray]:
-    """``uint8 (H, W, 3)`` RGB frames of ``video``: a ``(T, H, W, 3)`` array, a sequence of frame references,
-    a video file (read with OpenCV) or a folder of images (sorted by name)."""
+    """``uint8 (H, W, 3)`` RGB frames of ``video``.
+
+    ``video`` is a ``(T, H, W, 3)`` array, a sequence of frame references, a video file (read with OpenCV)
+    or a folder of images (sorted by name).
+    """
     if isinstance(video, np.ndarray):
         return [np.asarray(f) for f in video]
     if isinstance(video, (list, tuple)):

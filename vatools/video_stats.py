@@ -1,5 +1,7 @@
-"""Feature statistics of images and clips: the one loop behind the runner's FID/FVD/KID, the demo's check,
-``vatools stats``, ``vatools fid|fvd`` and their torchrun sharding.
+"""Feature statistics of images and clips: one loop for every FID/FVD/KID computation.
+
+It serves the runner's video family, the demo's check, ``vatools stats``, ``vatools fid|fvd`` and
+their torchrun sharding.
 
 Items are ``(item_id, load)`` pairs; ``load()`` returns ``uint8`` RGB pixels: one image ``(H, W, 3)`` for
 ``kind="images"``, a clip ``(T, H, W, 3)`` (array or list of frames) for ``"frames"`` and ``"clips"``.
@@ -37,8 +39,11 @@ class FeatureStats:
 
 
 def extractor_identity(extractor) -> dict:
-    """``{name, version, weights_sha256}`` of an extractor: its ``identity()``, or from its ``protocol`` (a protocol
-    name, versioned by the protocol files) and ``weights_sha256`` attributes."""
+    """``{name, version, weights_sha256}`` of an extractor.
+
+    Its ``identity()``, or else its ``protocol`` (a protocol name, versioned by the protocol files) and
+    ``weights_sha256`` attributes.
+    """
     if hasattr(extractor, "identity"):
         return dict(extractor.identity())
     from vatools.metrics import protocols
@@ -92,8 +97,11 @@ def feature_statistics(items: Iterable[tuple[str, Callable[[], object]]], extrac
 
 def dataset_statistics(samples: Iterable, extractor, *, kind: str, frames: int, metadata: dict | None = None,
                        rank: int = 0, world: int = 1) -> FeatureStats:
-    """Reference statistics of the GT future frames (``kind="frames"``) or clips (``"clips"``) of ``samples``;
-    samples with fewer than ``frames`` future frames are left out and named in ``skipped``."""
+    """Reference statistics of the GT future frames or clips of ``samples``.
+
+    ``kind="frames"`` or ``"clips"``; samples with fewer than ``frames`` future frames are left out and
+    named in ``skipped``.
+    """
     from .schema import load_frame
 
     items = [(s.token, lambda s=s: [load_frame(f) for f in s.future_frames[:frames]]) for s in samples]

@@ -32,6 +32,7 @@ from .paths import vatools_home
 
 @dataclass(frozen=True)
 class Source:
+    """Where a weights file comes from: archive, member, its sha256 and the converter."""
     archive_name: str
     archive_sha256: str
     member: str
@@ -55,10 +56,12 @@ class WeightsError(VatoolsError):
 
 
 def sha256_bytes(data: bytes) -> str:
+    """The sha256 (hex) of ``data``."""
     return hashlib.sha256(data).hexdigest()
 
 
 def weights_dir() -> Path:
+    """The folder of imported weights (under ``$VATOOLS_HOME``)."""
     d = vatools_home() / "weights"
     d.mkdir(parents=True, exist_ok=True)
     return d
@@ -103,8 +106,11 @@ def _already(name: str, source_sha256: str) -> Path | None:
 
 def _import_release(name: str, data: bytes, expected_sha256: str, source: str, suffix: str, convert,
                     converted_from: str) -> Path:
-    """Check ``data`` against its published sha256, then (unless already imported) load it from a temporary
-    file with ``convert(path) -> state dict`` and store the result."""
+    """Check ``data`` against its published sha256, then convert and store it.
+
+    Unless already imported, ``data`` is loaded from a temporary file with ``convert(path) -> state dict``
+    and the result is stored.
+    """
     digest = _check(data, expected_sha256, source)
     if (done := _already(name, digest)) is not None:
         return done
@@ -171,6 +177,7 @@ def import_weights(path) -> list[Path]:
 
 
 def weights_record(name: str) -> dict | None:
+    """The stored record of imported weights ``name`` (None when not imported)."""
     path = weights_dir() / f"{name}.json"
     return json.loads(path.read_text()) if path.exists() else None
 
@@ -190,6 +197,7 @@ def load_state_dict(name: str) -> tuple[dict, str]:
 
 
 def list_weights() -> list[dict]:
+    """Every known weights file with its status, sha256 and source."""
     rows = []
     for name in NAMES:
         rec = weights_record(name)

@@ -8,11 +8,11 @@ results, not exceptions: ``ok`` is False with a ``reason``, so a batch evaluatio
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
-from vatools.metrics.errors import MetricError
 
 
 class VOUnavailable(RuntimeError):
@@ -21,6 +21,7 @@ class VOUnavailable(RuntimeError):
 
 @dataclass
 class VOResult:
+    """The camera track a backend estimated, whether every step succeeded and why not."""
     T_wc: np.ndarray                   # (N, 4, 4) camera-to-world, world = first camera
     ok: bool                           # every step estimated
     reason: str | None = None          # why not: "no_motion", "too_few_matches", ...
@@ -31,6 +32,8 @@ class VOResult:
 
 @runtime_checkable
 class VisualOdometry(Protocol):
+    """The interface of a visual-odometry backend (see the module docstring)."""
     name: str
 
-    def estimate(self, frames: Sequence[np.ndarray], K: np.ndarray, *, clip_id: str | None = None) -> VOResult: ...
+    def estimate(self, frames: Sequence[np.ndarray], K: np.ndarray, *, clip_id: str | None = None) -> VOResult:
+        """Camera-to-world poses of ``frames`` (world = first camera) with intrinsics ``K``."""

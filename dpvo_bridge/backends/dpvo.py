@@ -44,6 +44,7 @@ def write_clip(frames, K, out_dir) -> tuple[Path, Path]:
 
 
 def cuda_available() -> bool:
+    """Whether a CUDA device is visible to PyTorch (DPVO needs one)."""
     try:
         import torch
     except ImportError:
@@ -77,17 +78,20 @@ class DPVOBackend:
             raise VOUnavailable(f"DPVO weights {self.root / self.network} not found (see DPVO's README)")
 
     def estimate(self, frames, K, *, clip_id: str | None = None) -> VOResult:
+        """Run DPVO on ``frames`` in a subprocess and read back its camera track."""
         self.check()
+        root = self.root
+        assert root is not None  # check() refused a missing checkout
         name = clip_id or uuid.uuid4().hex
         with tempfile.TemporaryDirectory(prefix="vatools-dpvo-") as tmp:
             images, calib = write_clip(frames, K, tmp)
             cmd = [self.python, "demo.py", "--imagedir", str(images), "--calib", str(calib), "--stride",
                    str(self.stride), "--network", self.network, "--name", name, "--save_trajectory"]
             try:
-                proc = subprocess.run(cmd, cwd=self.root, capture_output=True, text=True, timeout=self.timeout_s)
+                proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=self.timeout_s)
             except subprocess.TimeoutExpired:
                 return VOResult(np.tile(np.eye(4), (len(frames), 1, 1)), False, "timeout", method="dpvo")
-            out = self.root / "saved_trajectories" / f"{name}.txt"
+            out = root / "saved_trajectories" / f"{name}.txt"
             if proc.returncode != 0 or not out.exists():
                 tail = (proc.stderr or proc.stdout)[-500:]
                 return VOResult(np.tile(np.eye(4), (len(frames), 1, 1)), False, f"dpvo_failed: {tail}", method="dpvo")

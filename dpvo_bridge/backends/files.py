@@ -6,12 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from vatools.metrics.errors import MetricError
+
 from ..trajectory_io import read_kitti, read_tum
 from .base import VOResult
-from vatools.metrics.errors import MetricError
 
 
 class FilesBackend:
+    """Precomputed trajectories: ``<clip_id>.txt`` files (TUM or KITTI) in ``directory``."""
     name = "files"
 
     def __init__(self, directory, format: str = "tum"):
@@ -21,6 +23,7 @@ class FilesBackend:
         self.format = format
 
     def estimate(self, frames, K=None, *, clip_id: str | None = None) -> VOResult:
+        """The stored trajectory of ``clip_id`` (``frames`` only fixes how many poses are needed)."""
         if clip_id is None:
             raise MetricError("the files backend needs clip_id to find <directory>/<clip_id>.txt")
         path = self.directory / f"{clip_id}.txt"

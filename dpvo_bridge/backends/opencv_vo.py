@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import VOResult
 from vatools.metrics.errors import MetricError
+
+from .base import VOResult
 
 
 def _grey(frame) -> np.ndarray:
@@ -49,7 +50,7 @@ class OpenCVVO:
     def _features(self, grey):
         import cv2
 
-        sift = cv2.SIFT_create(self.n_features)
+        sift = cv2.SIFT.create(self.n_features)
         kp, desc = sift.detectAndCompute(grey, None)
         pts = np.array([k.pt for k in kp], np.float64).reshape(-1, 2)
         return pts, desc
@@ -61,7 +62,8 @@ class OpenCVVO:
         if d1 is None or d2 is None or len(d1) < 2 or len(d2) < 2:
             return np.zeros((0, 2), int)
         knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
-        good = [(m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
+        good = [(m[0].queryIdx, m[0].trainIdx) for m in knn
+                if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
         return np.array(good, int).reshape(-1, 2)
 
     def _relative_pose(self, p1, p2, K):
@@ -96,6 +98,7 @@ class OpenCVVO:
         return X[:, 2], (X @ R.T + t)[:, 2]
 
     def estimate(self, frames, K, *, clip_id: str | None = None) -> VOResult:
+        """Monocular VO on ``frames``: essential-matrix steps chained with triangulated relative scale."""
         K = np.asarray(K, np.float64)
         greys = [_grey(f) for f in frames]
         n = len(greys)
@@ -104,7 +107,8 @@ class OpenCVVO:
             return VOResult(T, False, "too_few_frames", np.zeros(0, bool), "opencv-sift")
         feats = [self._features(g) for g in greys]
         step_ok = np.zeros(n - 1, bool)
-        reasons, inliers, scale_from = [], [], []
+        reasons: list[str | None] = []
+        inliers, scale_from = [], []
         prev = None  # (matches of the previous step restricted to inliers, its R, scaled t)
         last_step = None
         length = 1.0

@@ -25,9 +25,25 @@ Modules, each importing only those before it: :mod:`.simulation` (interpolation,
 from .aggregate import PDMSAccumulator, aggregate
 from .batch import score_scene, score_scenes
 from .comfort import COMFORT_CHECKS, comfort_checks, comfort_signals
-from .scene import (AGENT_FRAME_DT_S, AGENT_FRAMES, AGENT_TYPES, COLLISION_TYPES, DEFAULT_PROTOCOL, MAP_LAYERS,
-                    OBJECT_TYPES, OBSERVATION_STEPS, PROTOCOLS, RESULT_COLUMNS, AgentFrame, AreaMap, Observation,
-                    PDMScene, PDMSResult, interpolate_agents, load_pdms_protocol)
+from .scene import (
+                    AGENT_FRAME_DT_S,
+                    AGENT_FRAMES,
+                    AGENT_TYPES,
+                    COLLISION_TYPES,
+                    DEFAULT_PROTOCOL,
+                    MAP_LAYERS,
+                    OBJECT_TYPES,
+                    OBSERVATION_STEPS,
+                    PROTOCOLS,
+                    RESULT_COLUMNS,
+                    AgentFrame,
+                    AreaMap,
+                    Observation,
+                    PDMScene,
+                    PDMSResult,
+                    interpolate_agents,
+                    load_pdms_protocol,
+)
 from .scorer import aggregate_proposals, collision_type, prepare_scene, score_proposals
 from .simulation import interpolate_trajectory, simulate
 

@@ -39,11 +39,13 @@ class PDMSAccumulator:
         self.reset()
 
     def reset(self) -> None:
+        """Forget every update."""
         self.sums = {c: 0 for c in RESULT_COLUMNS}
         self.count = 0
         self.failed: list[str] = []
 
     def update(self, results: Iterable[PDMSResult]) -> None:
+        """Add per-scene results (failed ones are counted, never averaged)."""
         valid = []
         for r in results:
             if r.valid:
@@ -54,7 +56,8 @@ class PDMSAccumulator:
             self.sums[c] += exact_sum.scaled([getattr(r, c) for r in valid])
         self.count += len(valid)
 
-    def merge(self, other: "PDMSAccumulator") -> "PDMSAccumulator":
+    def merge(self, other: PDMSAccumulator) -> PDMSAccumulator:
+        """Add ``other``'s sums, counts and failures (same protocol only); returns ``self``."""
         if other.protocol != self.protocol:
             from ..errors import ProtocolMismatchError
             raise ProtocolMismatchError(f"cannot merge PDMS of protocol {other.protocol!r} into {self.protocol!r}")
@@ -65,20 +68,24 @@ class PDMSAccumulator:
         return self
 
     def compute(self) -> dict:
+        """``{metrics: means per column, n_scored, n_failed, failed_tokens}``."""
         return {"metrics": {c: exact_sum.mean(self.sums[c], self.count) for c in RESULT_COLUMNS},
                 "n_scored": self.count, "n_failed": len(self.failed), "failed_tokens": sorted(self.failed)}
 
     def state_dict(self) -> dict:
+        """The exact sums, count, failures and protocol, as JSON-safe values."""
         return {"protocol": self.protocol, "sums": dict(self.sums), "count": self.count, "failed": list(self.failed)}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`."""
         self.protocol = state["protocol"]
         self.sums = {c: int(state["sums"][c]) for c in RESULT_COLUMNS}
         self.count = int(state["count"])
         self.failed = list(state["failed"])
 
 
-def aggregate(results: Sequence[PDMSResult], *, allow_missing: bool = False, expected=None,
+def aggregate(results: Sequence[PDMSResult], *, allow_missing: bool = False,
+              expected: Iterable[str] | None = None,
               protocol: str = "navsim_v1.1") -> dict:
     """NAVSIM's dataset average: the mean of each per-scene column over valid scenes.
 

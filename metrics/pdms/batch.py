@@ -34,7 +34,7 @@ def score_scenes(scenes: Sequence[PDMScene], plans: Sequence, *, protocol: str |
     scenes = [PDMScene.coerce(s) for s in scenes]
     results: list[PDMSResult | None] = [None] * len(scenes)
     prepared, refs, inits, agent_plans, where = [], [], [], [], []
-    for i, (scene, plan) in enumerate(zip(scenes, plans)):
+    for i, (scene, plan) in enumerate(zip(scenes, plans, strict=True)):
         try:
             init, obs, area, line = prepare_scene(scene)
             poses = check_plan(plan, scene.token)
@@ -63,7 +63,9 @@ def score_scenes(scenes: Sequence[PDMScene], plans: Sequence, *, protocol: str |
         checks = comfort_checks(sims, proto["dt_s"])                                        # (N, 2, 6)
         for j, i in enumerate(where):
             results[i] = score_one(scenes[i], sims[j], checks[j], prepared[j], proto, keep_states)
-    return results
+    done = [r for r in results if r is not None]
+    assert len(done) == len(scenes)  # every scene has a result or an invalid one
+    return done
 
 
 def score_scene(scene: PDMScene, poses, *, protocol: str | dict = DEFAULT_PROTOCOL) -> PDMSResult:

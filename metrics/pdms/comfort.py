@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-from .simulation import AX, AY, HEADING
 from ..errors import MetricError
+from .simulation import AX, AY, HEADING
 
 #: Check names in the order of :func:`comfort_checks`' last axis.
 COMFORT_CHECKS = ("lon_acceleration", "lat_acceleration", "jerk_magnitude", "lon_jerk", "yaw_acceleration",

@@ -53,7 +53,7 @@ def read_navsim_csv(path) -> tuple[list[dict], dict | None]:
         if len(cells) != len(expected):
             raise NavsimCsvError(f"{path}: line {line}: {len(cells)} cells, expected {len(expected)}")
         row = {"token": cells[1], "valid": _bool(cells[2], path, line)}
-        for name, cell in zip(RESULT_COLUMNS, cells[3:]):
+        for name, cell in zip(RESULT_COLUMNS, cells[3:], strict=True):
             try:
                 row[name] = float(cell) if cell != "" else math.nan
             except ValueError:
@@ -63,7 +63,7 @@ def read_navsim_csv(path) -> tuple[list[dict], dict | None]:
             average = row
         else:
             rows.append(row)
-    tokens = [r["token"] for r in rows]
+    tokens = [str(r["token"]) for r in rows]
     if len(set(tokens)) != len(tokens):
         dup = sorted({t for t in tokens if tokens.count(t) > 1})
         raise NavsimCsvError(f"{path}: duplicate tokens {dup[:5]}")

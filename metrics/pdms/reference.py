@@ -32,8 +32,10 @@ def _path_frame(centerline: np.ndarray):
 
 
 def _pose_at(pts, s, heading, s_query, lateral: float) -> np.ndarray:
-    """Poses ``(N, 3)`` at arc lengths ``s_query`` of the centerline offset ``lateral`` metres to the left
-    (extrapolated straight beyond the end)."""
+    """Poses ``(N, 3)`` along the centerline, ``lateral`` metres to its left.
+
+    At arc lengths ``s_query``; extrapolated straight beyond the end.
+    """
     sq = np.asarray(s_query, np.float64)
     h = np.interp(sq, s, heading)
     x = np.interp(sq, s, pts[:, 0]) + np.maximum(sq - s[-1], 0) * np.cos(heading[-1])
@@ -68,7 +70,8 @@ def _idm_rollout(s0, v0, v_target, leads_s, leads_v, cfg, steps: int) -> np.ndar
             i = int(np.argmin(np.where(valid, ahead, np.inf)))
             gap = max(ahead[i], 1e-3)
             dv = v - leads_v[i]
-            s_star = cfg["min_gap_m"] + v * cfg["headway_s"] + v * dv / (2 * np.sqrt(cfg["accel_max"] * cfg["decel_max"]))
+            s_star = (cfg["min_gap_m"] + v * cfg["headway_s"]
+                      + v * dv / (2 * np.sqrt(cfg["accel_max"] * cfg["decel_max"])))
             accel -= cfg["accel_max"] * (max(s_star, 0.0) / gap) ** 2
         accel = max(accel, -cfg["decel_max"])
         v = max(0.0, v + accel * DT_S)
@@ -96,11 +99,11 @@ def pdm_closed_proposals(initial_state, centerline, forecast, cfg, speed_limit_m
             vel = np.nan_to_num(forecast.velocity0[a]) if forecast.velocity0 is not None else np.zeros(2)
             lead_s.append(sa - forecast.boxes[0, a, 3] / 2)
             lead_v.append(float(vel @ np.array([np.cos(ref[2]), np.sin(ref[2])])))
-    lead_s, lead_v = np.array(lead_s), np.array(lead_v)
+    lead_s_m, lead_v_mps = np.array(lead_s), np.array(lead_v)
     out = []
     for lateral in cfg["lateral_offsets_m"]:
         for fraction in cfg["speed_fractions"]:
-            arc = _idm_rollout(s_ego, v_ego, fraction * limit, lead_s, lead_v, cfg, NUM_STATES - 1)
+            arc = _idm_rollout(s_ego, v_ego, fraction * limit, lead_s_m, lead_v_mps, cfg, NUM_STATES - 1)
             out.append(_pose_at(pts, s, heading, arc, lateral))
     return np.stack(out)
 

@@ -1,5 +1,7 @@
-"""PDMS inputs: the protocol constants, a scene's record (:class:`PDMScene`), the per-scene result, and the
-metric-cache preprocessing of GT objects (2 Hz frames -> 10 Hz boxes) and of typed map polygons.
+"""PDMS inputs: protocol constants, the scene record, the per-scene result, GT and map preprocessing.
+
+The GT objects' 2 Hz frames become 10 Hz boxes as NAVSIM's metric cache does, and map polygons are
+typed by layer.
 
 Frames: everything global (map frame, metres, radians); ego poses are rear-axle poses. Agent frames come at
 2 Hz from t = 0 to 5 s and are interpolated to 10 Hz per track as NAVSIM's metric cache does (heading
@@ -61,7 +63,8 @@ class AgentFrame:
     vy: np.ndarray
 
     @classmethod
-    def coerce(cls, frame, token: str, index: int) -> "AgentFrame":
+    def coerce(cls, frame, token: str, index: int) -> AgentFrame:
+        """An :class:`AgentFrame` from itself or a mapping with its field names."""
         if isinstance(frame, AgentFrame):
             return frame
         if not isinstance(frame, Mapping):
@@ -92,9 +95,11 @@ class PDMScene:
     speed_limit_mps: float | None = None
 
     @classmethod
-    def coerce(cls, scene) -> "PDMScene":
-        """A ``PDMScene`` from itself or from a mapping with its field names (what a dataset loader returns:
-        loaders hand over raw records and never import the scorer)."""
+    def coerce(cls, scene) -> PDMScene:
+        """A ``PDMScene`` from itself or from a mapping with its field names.
+
+        Mappings are what dataset loaders return: they hand over raw records and never import the scorer.
+        """
         if isinstance(scene, PDMScene):
             return scene
         if not isinstance(scene, Mapping):
@@ -213,7 +218,8 @@ class AreaMap:
     ids: np.ndarray
 
     @classmethod
-    def build(cls, map_polygons: Mapping, token: str = "?") -> "AreaMap":
+    def build(cls, map_polygons: Mapping, token: str = "?") -> AreaMap:
+        """Typed polygons from ``{layer: {id: polygon or WKT}}`` (or lists); refuses unknown layers."""
         polys, layers, ids = [], [], []
         for layer, items in (map_polygons or {}).items():
             if layer not in MAP_LAYERS + ("drivable_area",):

@@ -14,10 +14,33 @@ from shapely.geometry import LineString, Polygon
 from ..errors import MetricError
 from ..geometry import box_corners, boxes_overlap
 from .comfort import COMFORT_CHECKS, comfort_checks
-from .scene import (AHEAD_RAD, BEHIND_RAD, DRIVABLE_LAYERS, LANE_LAYERS, STOPPED_TRACK_SPEED,
-                    TTC_OFFSETS, AreaMap, Observation, PDMScene, PDMSResult, interpolate_agents)
-from .simulation import (EGO_LENGTH_M, EGO_WIDTH_M, HEADING, REAR_AXLE_TO_CENTER_M, VX, VY, X, Y,
-                         check_initial_state, ego_corners, wrap)
+from .scene import (
+    AHEAD_RAD,
+    BEHIND_RAD,
+    DRIVABLE_LAYERS,
+    LANE_LAYERS,
+    STOPPED_TRACK_SPEED,
+    TTC_OFFSETS,
+    AreaMap,
+    Observation,
+    PDMScene,
+    PDMSResult,
+    interpolate_agents,
+)
+from .simulation import (
+    EGO_LENGTH_M,
+    EGO_WIDTH_M,
+    HEADING,
+    REAR_AXLE_TO_CENTER_M,
+    VX,
+    VY,
+    X,
+    Y,
+    check_initial_state,
+    ego_corners,
+    wrap,
+)
+
 
 def _angle_to(ego_xyh, target_xy) -> np.ndarray:
     """|angle| between the ego heading and the vector ego rear axle -> target."""
@@ -75,9 +98,9 @@ def _no_at_fault_collisions(states, corners, areas, obs: Observation):
     steps = states.shape[1]
     hits = boxes_overlap(ego[:, :, None, :], obs.boxes[None, :steps], touching=True) & obs.present[None, :steps]
     scores = np.ones(n_prop)
-    first = [(None, None, None)] * n_prop
-    ignored = [set() for _ in range(n_prop)]
-    for t, p, a in zip(*np.nonzero(hits.transpose(1, 0, 2))):
+    first: list[tuple[int | None, str | None, str | None]] = [(None, None, None)] * n_prop
+    ignored: list[set[str]] = [set() for _ in range(n_prop)]
+    for t, p, a in zip(*np.nonzero(hits.transpose(1, 0, 2)), strict=True):
         token = obs.tokens[a]
         if token in ignored[p]:
             continue
@@ -110,8 +133,8 @@ def _time_to_collision(states, areas, in_intersection, obs: Observation, stopped
     hits &= (speed >= stopped_speed)[..., None, None]
     scores = np.ones(n_prop)
     first: list = [None] * n_prop
-    ignored = [set() for _ in range(n_prop)]
-    for t, k, p, a in zip(*np.nonzero(hits.transpose(1, 2, 0, 3))):
+    ignored: list[set[str]] = [set() for _ in range(n_prop)]
+    for t, k, p, a in zip(*np.nonzero(hits.transpose(1, 2, 0, 3)), strict=True):
         token = obs.tokens[a]
         if token in ignored[p]:
             continue
@@ -143,7 +166,8 @@ def score_proposals(states: np.ndarray, obs: Observation, area: AreaMap, route_l
                     protocol: dict, checks: np.ndarray | None = None) -> dict:
     """Sub-scores of ``(P, 41, 11)`` simulated proposals against one scene (before EP normalisation).
 
-    ``checks`` are the proposals' comfort checks when already computed (batched over scenes)."""
+    ``checks`` are the proposals' comfort checks when already computed (batched over scenes).
+    """
     corners = ego_corners(states)                                          # (P, T, 5, 2)
     areas = _ego_areas(corners, area, route_lane_ids)
     intersection = area.layers == "intersection"
@@ -196,6 +220,7 @@ def prepare_scene(scene: PDMScene):
 
 
 def score_one(scene: PDMScene, states, checks, prepared, proto, keep_states: bool) -> PDMSResult:
+    """The :class:`PDMSResult` of one scene from its simulated (reference, agent) states."""
     _, obs, area, line = prepared
     sub = score_proposals(states, obs, area, scene.route_lane_ids, line, proto, checks)
     agg = aggregate_proposals(sub, proto)
@@ -209,6 +234,6 @@ def score_one(scene: PDMScene, states, checks, prepared, proto, keep_states: boo
         comfort=float(sub["comfort"][a]), driving_direction_compliance=float(sub["ddc"][a]),
         score=float(agg["score"][a]), gate=gate, collision_step=step, collision_track=track, collision_type=kind,
         ttc_step=sub["ttc_first"][a], off_road_step=sub["off_road"][a],
-        comfort_failed=tuple(n for n, ok in zip(COMFORT_CHECKS, sub["checks"][a]) if not ok),
+        comfort_failed=tuple(n for n, ok in zip(COMFORT_CHECKS, sub["checks"][a], strict=True) if not ok),
         progress_m=float(sub["progress"][a]), reference_progress_m=float(sub["progress"][0]),
         states=states[a] if keep_states else None)

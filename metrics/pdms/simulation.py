@@ -15,6 +15,7 @@ Every function is vectorised over leading batch axes (proposals, scenes): the pe
 from __future__ import annotations
 
 import numpy as np
+
 from ..errors import MetricError
 
 #: NAVSIM's ``StateIndex`` order.
@@ -68,6 +69,7 @@ def check_plan(poses, token: str | None = None) -> np.ndarray:
 
 
 def check_initial_state(initial_state, token: str | None = None) -> np.ndarray:
+    """The initial state as a finite float64 7-vector, or an error naming ``token``."""
     arr = np.asarray(initial_state, np.float64)
     where = f"scene {token!r}: " if token is not None else ""
     if arr.shape[-1:] != (7,):

@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import difflib
 import json
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 
 from ..errors import MetricError
@@ -35,7 +35,7 @@ def _check_family(family: str) -> None:
         raise ProtocolError(f"unknown protocol family {family!r}; expected one of {FAMILIES}")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _records(family: str) -> dict[str, dict]:
     folder = resources.files(__name__).joinpath(family)
     out = {}

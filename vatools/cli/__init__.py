@@ -21,6 +21,7 @@ COMMANDS = ("demo", "synth", "evaluate", "score", "validate", "table", "plot", "
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``vatools`` argument parser with every command module's subcommand."""
     from vatools import __version__
 
     parser = argparse.ArgumentParser(prog="vatools", description="Score world-action models for autonomous driving.")
@@ -43,6 +44,7 @@ def reported_errors() -> tuple[type, ...]:
 
 
 def main(argv=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)

@@ -9,6 +9,7 @@ from ._common import add_dataset_args, dataset_options
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.dpvo_bridge.backends import BACKENDS
 
     p = sub.add_parser("consistency", help="video-action consistency table (GT reference and a model)")
@@ -25,6 +26,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.dpvo_bridge.consistency import consistency_table
     from vatools.families.consistency import consistency_table_rows
     from vatools.io import read_predictions

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.metrics import protocols
 
     p = sub.add_parser("demo", help="run the baselines on the embedded synthetic benchmark and print the tables")
@@ -19,6 +20,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.demo import run_demo
 
     run_demo(args.out, scenes=args.scenes, seed=args.seed, planning=args.planning,

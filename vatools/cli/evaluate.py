@@ -6,6 +6,7 @@ from ._common import add_dataset_args, add_scoring_args, print_summary, scoring_
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("evaluate", help="run a model plugin on a dataset and score it")
     p.add_argument("--model", required=True, help="registered model name (`vatools ls models`)")
     p.add_argument("--checkpoint", default=None, help="model weights (default: the model's own default)")
@@ -18,6 +19,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.runner import evaluate
 
     result = evaluate(args.model, args.dataset, mode=args.mode, batch_size=args.batch_size,

@@ -6,6 +6,7 @@ import sys
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.metrics import protocols
 
     for name, kind in (("fid", "images"), ("fvd", "clips (MP4 files or frame folders)")):
@@ -19,6 +20,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     import warnings
 
     from vatools.distributed import folder_stats, init_from_env
@@ -38,5 +40,6 @@ def run(args) -> int:
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     print(f"{args.command.upper()} {value:.4f} (protocol {args.protocol}, weights sha256 "
-          f"{extractor.weights_sha256[:12]}…, n = {real.n} / {fake.n}" + (f", {world} ranks" if world > 1 else "") + ")")
+          f"{extractor.weights_sha256[:12]}…, n = {real.n} / {fake.n}"
+          + (f", {world} ranks" if world > 1 else "") + ")")
     return 0

@@ -6,6 +6,7 @@ import sys
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("inspect", help="export the 3-D scene (.glb) of a scored sample")
     p.add_argument("run_dir", help="a run directory")
     p.add_argument("--token", default=None, help="the sample to export")
@@ -16,6 +17,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.viz3d.inspect import inspect_run, view
 
     written = inspect_run(args.run_dir, token=args.token, out=args.out, all_collisions=args.all_collisions)

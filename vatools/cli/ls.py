@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.registry import REGISTRIES
 
     p = sub.add_parser("ls", help="list registered models, loaders, feature extractors and metric families")
@@ -12,6 +13,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.registry import REGISTRIES
     from vatools.tables import markdown_table
 

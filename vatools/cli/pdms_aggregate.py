@@ -7,6 +7,7 @@ import sys
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("pdms-aggregate", help="re-aggregate a NAVSIM v1 PDMS CSV and check its average row")
     p.add_argument("csv", help="a CSV written by NAVSIM's run_pdm_score (or by vatools)")
     p.add_argument("--allow-missing", action="store_true",
@@ -16,6 +17,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.metrics.pdms.navsim_csv import reaggregate
     from vatools.tables import markdown_table
 

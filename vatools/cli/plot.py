@@ -8,6 +8,7 @@ from ._common import read_runs
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("plot", help="plots of a run: horizon curves, or a sample's BEV plot and video strip")
     p.add_argument("run", help="a run directory")
     p.add_argument("--token", default=None, help="the sample to draw (default: the horizon curves)")
@@ -16,6 +17,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.io import read_predictions
     from vatools.plots import bev_plot, horizon_curves, video_strip
     from vatools.report import plot_name
@@ -29,7 +31,8 @@ def run(args) -> int:
         written.append(horizon_curves(read_runs([args.run]), out / "horizon.png"))
     else:
         ds = run_.summary["dataset"]
-        loader = resolve_dataset(ds["name"], split=ds.get("split"), root=ds.get("root"), **dict(ds.get("options") or {}))
+        loader = resolve_dataset(ds["name"], split=ds.get("split"), root=ds.get("root"),
+                                 **dict(ds.get("options") or {}))
         sample = loader.get(args.token)
         preds = read_predictions(Path(args.run) / PREDICTIONS)
         row = next((r for r in run_.per_sample if r["token"] == args.token), None)

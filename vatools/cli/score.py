@@ -6,6 +6,7 @@ from ._common import add_dataset_args, add_scoring_args, print_summary, scoring_
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("score", help="score a predictions file (Parquet or JSON-lines)")
     p.add_argument("predictions", help="the predictions file (see `vatools validate`)")
     p.add_argument("--allow-missing", action="store_true", help="score the predicted tokens, report the others")
@@ -15,6 +16,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.runner import score
 
     result = score(args.predictions, args.dataset, allow_missing=args.allow_missing, **scoring_kwargs(args))

@@ -8,6 +8,7 @@ from ._common import add_dataset_args, dataset_options
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.metrics import protocols
 
     p = sub.add_parser("stats", help="reference statistics of a dataset's future frames or clips")
@@ -21,6 +22,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.distributed import init_from_env
     from vatools.features import fid_inception, i3d_tfhub
     from vatools.runner import resolve_dataset

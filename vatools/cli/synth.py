@@ -6,6 +6,7 @@ import time
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("synth", help="render the synthetic benchmark into a folder dataset")
     p.add_argument("--scenes", type=int, default=64, help="number of scenes (default 64)")
     p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
@@ -21,6 +22,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.loaders.folder import FolderLoader
     from vatools.synthetic.benchmark import write_benchmark
 

@@ -6,6 +6,7 @@ from ._common import read_runs
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.tables import FORMATS, layouts
 
     p = sub.add_parser("table", help="paper-layout tables of run directories (RUN_DIR or RUN_DIR=label)")
@@ -17,6 +18,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.tables import build_table, render_table
 
     text = render_table(build_table(read_runs(args.runs), args.layout), args.format)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("train", help="train a model plugin (e.g. universe) on a dataset's training split")
     p.add_argument("model", help="registered model whose class has a train() method (universe)")
     p.add_argument("--config", default="demo", help="the model's preset (universe: demo, demo-novid, tiny-test, "
@@ -25,6 +26,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.errors import ConfigError
     from vatools.registry import TrainableModel, models, open_dataset
 

@@ -6,6 +6,7 @@ from ._common import dataset_options
 
 
 def add_parser(sub) -> None:
+    """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     p = sub.add_parser("validate", help="check a predictions file; one line per problem")
     p.add_argument("file", help="the predictions file")
     p.add_argument("--tokens", default=None, help="text file with the expected tokens, one per line")
@@ -19,6 +20,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.io import read_token_list, validate_predictions
 
     expected = None

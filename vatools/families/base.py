@@ -33,6 +33,7 @@ class ScoringContext:
 
     @property
     def dataset_name(self) -> str:
+        """The loader's ``name`` (or its class name)."""
         return getattr(self.loader, "name", type(self.loader).__name__)
 
 
@@ -57,8 +58,10 @@ class FamilyResult:
 
 @dataclass(frozen=True)
 class Column:
-    """One column of a paper table: the metric ``key``, its ``title``, a ``scale`` (100 for percent) and
-    ``digits``."""
+    """One column of a paper table.
+
+    The metric ``key``, its ``title``, a ``scale`` (100 for percent) and ``digits``.
+    """
 
     key: str
     title: str
@@ -68,8 +71,11 @@ class Column:
 
 @dataclass(frozen=True)
 class TableLayout:
-    """A paper table of runs: ``columns`` of metric keys (``style="columns"``), or one metric per dataset
-    column plus their average (``style="per_dataset"``, the consistency table)."""
+    """A paper table of runs.
+
+    ``columns`` of metric keys (``style="columns"``), or one metric per dataset column plus their
+    average (``style="per_dataset"``, the consistency table).
+    """
 
     name: str
     caption: str
@@ -121,10 +127,11 @@ class MetricFamily(ABC):
             raise ConfigError(f"metric family {cls.name!r}: unknown options {unknown}; known: {sorted(known)}")
         return cls.Options(**options)
 
-    def prepare(self, context: ScoringContext) -> None:
+    def prepare(self, context: ScoringContext) -> None:  # noqa: B027 - an optional hook, empty by default
         """Resolve settings that depend on the dataset (called once, before :meth:`select`)."""
 
     def skip_keys(self) -> tuple[str, ...]:
+        """The ``skipped`` keys this family reports under."""
         return self.metric_names or (self.name,)
 
     def select(self, context: ScoringContext, samples: Sequence, predictions: Mapping):
@@ -162,8 +169,10 @@ class MetricFamily(ABC):
 
 
 def metric_info(accumulator: Any, key: str) -> tuple[str | None, bool]:
-    """``(unit, higher_is_better)`` of metric ``key`` as ``accumulator`` (a class or instance) declares it in
-    ``METRIC_INFO`` (by longest matching key prefix)."""
+    """``(unit, higher_is_better)`` of metric ``key`` as ``accumulator`` declares it.
+
+    ``accumulator`` is a class or an instance with ``METRIC_INFO``; the longest matching key prefix wins.
+    """
     table = getattr(accumulator, "METRIC_INFO", {})
     best = max((p for p in table if key.startswith(p)), key=len, default=None)
     if best is None:

@@ -24,8 +24,12 @@ from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayou
 
 @dataclass(frozen=True)
 class ConsistencyOptions:
-    """``backend``: visual odometry (``opencv``, ``dpvo``, ``files``); ``backend_options``: its keyword options
-    (``files`` needs ``directory``); ``max_samples``: score an evenly spaced subset of this many clips."""
+    """Options of the consistency family.
+
+    ``backend``: visual odometry (``opencv``, ``dpvo``, ``files``); ``backend_options``: its keyword
+    options (``files`` needs ``directory``); ``max_samples``: score an evenly spaced subset of this many
+    clips.
+    """
 
     backend: str = "opencv"
     backend_options: tuple = ()
@@ -55,6 +59,7 @@ class ConsistencyFamily(MetricFamily):
                            (Column("consistency_sim2", "Sim(2)", 1, 3),), style="per_dataset"),)
 
     def select(self, context: ScoringContext, samples: Sequence, predictions: Mapping):
+        """The samples whose prediction has a video and a trajectory, evenly thinned to ``max_samples``."""
         todo = [s for s in samples if predictions[s.token].video is not None
                 and predictions[s.token].trajectory is not None]
         if not todo:
@@ -62,11 +67,13 @@ class ConsistencyFamily(MetricFamily):
         return evenly_spaced(todo, self.options.max_samples)
 
     def backend(self):
+        """The visual-odometry backend of the options."""
         from vatools.dpvo_bridge.backends import get_backend
 
         return get_backend(self.options.backend, **dict(self.options.backend_options))
 
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
+        """VO, ground-plane tracks and the consistency accumulators of ``samples``."""
         from vatools.dpvo_bridge.ground_plane import camera_track_on_ground, reference_camera_track
         from vatools.progress import progress
         from vatools.video import load_clip
@@ -99,6 +106,7 @@ class ConsistencyFamily(MetricFamily):
                 "evaluated": len(samples), "skipped_samples": skipped_samples, "backend": getattr(vo, "name", "?")}
 
     def merge(self, states: Sequence[dict]) -> FamilyResult:
+        """Consistency records of every protocol, per-token rows and the protocol record."""
         metrics = {}
         evaluated = sum(state["evaluated"] for state in states)
         for name, alignment in PROTOCOLS.items():
@@ -145,10 +153,13 @@ def _video_in(directory, token: str):
 
 def consistency_table_rows(loader, *, model_predictions: Mapping | None = None, model_label: str = "model",
                            gt_video_dir=None, pred_video_dir=None, **options) -> tuple[dict, dict]:
-    """Rows of the paper's consistency table (:func:`vatools.dpvo_bridge.consistency.consistency_table`): the GT
-    reference (VO on the GT future video against the GT trajectory) and, given ``model_predictions``, the
-    model (its video against its trajectory). Videos may come from per-token files in ``gt_video_dir`` /
-    ``pred_video_dir``. Returns ``(rows, skipped)``; ``options`` go to :func:`score_consistency`."""
+    """Rows of the paper's consistency table: the GT reference and, optionally, a model.
+
+    The GT reference is VO on the GT future video against the GT trajectory; the model row (given
+    ``model_predictions``) its video against its trajectory. Videos may come from per-token files in
+    ``gt_video_dir`` / ``pred_video_dir``. Returns ``(rows, skipped)`` for
+    :func:`vatools.dpvo_bridge.consistency.consistency_table`; ``options`` go to :func:`score_consistency`.
+    """
     from dataclasses import replace
 
     from vatools.baselines import GroundTruthModel

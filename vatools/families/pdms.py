@@ -48,12 +48,14 @@ class PdmsFamily(MetricFamily):
     layouts = (TableLayout("navsim", "NAVSIM PDM Score and its sub-scores (x100)", NAVSIM_COLUMNS),)
 
     def select(self, context: ScoringContext, samples: Sequence, predictions: Mapping):
+        """The samples to score, or why the dataset cannot be scored (no PDMS scenes)."""
         if not isinstance(context.loader, SupportsPDMScenes):
             return (f"dataset {context.dataset_name!r} provides no PDMS scenes (map polygons, route and GT "
                     "objects)")
         return super().select(context, samples, predictions)
 
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
+        """Per-scene PDMS of ``samples`` that have a scene; the others are counted as not eligible."""
         scenes, plans, not_eligible = [], [], []
         for s in samples:
             record = context.loader.pdm_scene(s.token)
@@ -74,6 +76,7 @@ class PdmsFamily(MetricFamily):
         return {"state": acc.state_dict(), "results": results, "not_eligible": not_eligible}
 
     def merge(self, states: Sequence[dict]) -> FamilyResult:
+        """PDMS and sub-score records (means over scored scenes), per-token rows and NAVSIM's CSV."""
         results = [r for state in states for r in state["results"]]
         not_eligible = sum(len(state["not_eligible"]) for state in states)
         if not results:

@@ -111,9 +111,11 @@ class PlanningFamily(MetricFamily):
     layouts = (TableLayout("planning", "Open-loop planning: L2 (m) and collision rate (%)", PLANNING_COLUMNS),)
 
     def prepare(self, context: ScoringContext) -> None:
+        """Resolve the presets, the ``vatools`` one with the dataset's ego box."""
         self.conventions = [planning_conventions(n, context.loader) for n in self.options.presets]
 
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
+        """Every preset's accumulator state and the per-token rows of ``samples``."""
         conv = self.conventions[0]
         T = conv.num_steps
         pred, gt, valid = stack_predictions(samples, predictions, T)
@@ -138,6 +140,7 @@ class PlanningFamily(MetricFamily):
         return {"states": states, "rows": rows, "yaw_source": per["yaw_source"]}
 
     def merge(self, states: Sequence[dict]) -> FamilyResult:
+        """Headline and secondary-preset records, per-token rows and the protocol record."""
         accs = []
         for j, c in enumerate(self.conventions):
             acc = OpenLoopAccumulator(c)
@@ -160,7 +163,7 @@ class PlanningFamily(MetricFamily):
                     "num_used": summary["num_used"], "num_gt_collisions": summary["num_gt_collisions"],
                     "yaw_source": states[0]["yaw_source"] if states else None, "reported_as": summary["reported_as"]}
         extra = []
-        for other, acc in zip(self.conventions[1:], accs[1:]):
+        for other, acc in zip(self.conventions[1:], accs[1:], strict=True):
             r = acc.compute()
             for name, value in r["reported"].items():
                 metrics[f"{other.name}/{name}"] = _record(value, name, r["num_used"], other)

@@ -1,5 +1,7 @@
-"""The video-quality family: FID and KID of the predicted future frames, FVD of the predicted future clips,
-each against the GT future of the same samples.
+"""The video-quality family: FID, KID and FVD of predicted futures against the GT futures.
+
+FID and KID compare the predicted future frames, FVD the predicted future clips, each against the GT
+future of the same samples.
 
 Per sample with a predicted video and at least ``frames`` GT future frames: the first ``frames`` GT frames
 and the first ``frames`` predicted frames. FID and KID use the FID extractor's features of every frame
@@ -27,8 +29,11 @@ from .consistency import evenly_spaced
 
 @dataclass(frozen=True)
 class VideoOptions:
-    """Feature protocols and extractors (registered ``vatools.features`` names), the frames compared per
-    sample, KID's subsets, the device and an evenly spaced subset size."""
+    """Options of the video-quality family.
+
+    Feature protocols and extractors (registered ``vatools.features`` names), the frames compared per
+    sample, KID's subsets, the device and an evenly spaced subset size.
+    """
 
     fid_protocol: str = protocols.default("fid")
     fvd_protocol: str = "fvd_tfhub_8f"
@@ -58,6 +63,7 @@ class VideoFamily(MetricFamily):
     max_shards = 1
 
     def select(self, context: ScoringContext, samples: Sequence, predictions: Mapping):
+        """The samples with a predicted video and enough GT future frames, evenly thinned."""
         n = self.options.frames
         todo = [s for s in samples if predictions[s.token].video is not None and len(s.future_frames) >= n]
         if not todo:
@@ -81,6 +87,7 @@ class VideoFamily(MetricFamily):
         return out, skipped
 
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
+        """GT and generated feature statistics of ``samples`` for FID (with KID's rows) and FVD."""
         from vatools.video import load_clip
         from vatools.video_stats import feature_statistics
 
@@ -100,6 +107,7 @@ class VideoFamily(MetricFamily):
         return state
 
     def merge(self, states: Sequence[dict]) -> FamilyResult:
+        """FID, KID and FVD records, their protocol records and the reasons of those skipped."""
         skipped = dict(states[0]["skipped"]) if states else {}
         metrics, protocol_records = {}, {}
         for metric in ("fid", "fvd"):

@@ -20,11 +20,19 @@ import numpy as np
 from tqdm import tqdm
 
 from ..atomic import atomic_write
+from ..errors import ConfigError, OutputExistsError
 from ..paths import vatools_home
 from .samples import DATASET_NAME, default_camera, scene_samples
-from .world import (EGO_LENGTH_M, EGO_REAR_OVERHANG_M, EGO_WIDTH_M, SPLITS, TICK_DT_S, TICKS_PER_KEYFRAME,
-                    WORLD_VERSION, make_scene)
-from ..errors import ConfigError, OutputExistsError
+from .world import (
+    EGO_LENGTH_M,
+    EGO_REAR_OVERHANG_M,
+    EGO_WIDTH_M,
+    SPLITS,
+    TICK_DT_S,
+    TICKS_PER_KEYFRAME,
+    WORLD_VERSION,
+    make_scene,
+)
 
 log = logging.getLogger("vatools.synthetic")
 
@@ -138,6 +146,7 @@ def write_benchmark(out, *, scenes: int = 64, seed: int = 0, fps: int = 2, image
 
 def benchmark_cache_dir(*, scenes: int, seed: int, fps: int = 2, image_format: str = "jpg", width: int = 448,
                         height: int = 256) -> Path:
+    """Where the benchmark of these settings is cached under ``$VATOOLS_HOME``."""
     return (vatools_home() / "synthetic" /
             f"w{WORLD_VERSION}-seed{seed}-scenes{scenes}-{fps}hz-{width}x{height}-{image_format}")
 

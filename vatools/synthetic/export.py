@@ -25,6 +25,7 @@ from .pdms_scenes import agent_velocity, ego_initial_state, navsim_type, scene_m
 from .samples import default_camera, route_command
 from .world import EGO_LENGTH_M, EGO_WIDTH_M, TICKS_PER_KEYFRAME, Scene
 
+
 def _token(*parts, n: int = 32) -> str:
     return hashlib.sha1("/".join(map(str, parts)).encode()).hexdigest()[:n]
 
@@ -90,7 +91,8 @@ def write_nuscenes(scenes: list[Scene], out, *, version: str = "v1.0-mini", came
     camera = camera or default_camera()
     t = {name: [] for name in ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map",
                                "sample", "sample_annotation", "sample_data", "scene", "sensor", "visibility")}
-    sensors = {"CAM_FRONT": ("camera", _token("sensor", "CAM_FRONT")), "LIDAR_TOP": ("lidar", _token("sensor", "LIDAR"))}
+    sensors = {"CAM_FRONT": ("camera", _token("sensor", "CAM_FRONT")),
+               "LIDAR_TOP": ("lidar", _token("sensor", "LIDAR"))}
     for channel, (modality, tok) in sensors.items():
         t["sensor"].append({"token": tok, "channel": channel, "modality": modality})
     t["visibility"] = [{"token": str(i), "level": lvl, "description": f"visibility {lvl}"}
@@ -98,7 +100,7 @@ def write_nuscenes(scenes: list[Scene], out, *, version: str = "v1.0-mini", came
     t["attribute"] = [{"token": _token("attr", "moving"), "name": "vehicle.moving", "description": ""}]
     categories: dict[str, str] = {}
     names = list(names) if names is not None else [s.name for s in scenes]
-    for scene, scene_name in zip(scenes, names):
+    for scene, scene_name in zip(scenes, names, strict=True):
         log_tok, scene_tok = _token("log", scene.name), _token("scene", scene.name)
         t["log"].append({"token": log_tok, "logfile": scene.name, "vehicle": "synthetic", "date_captured": "2026-01-01",
                          "location": "synthetic-world"})
@@ -115,7 +117,7 @@ def write_nuscenes(scenes: list[Scene], out, *, version: str = "v1.0-mini", came
         sample_toks = [_token("sample", scene.name, k) for k in keyframes]
         prev_sd = {"CAM_FRONT": "", "LIDAR_TOP": ""}
         sd_rows = {"CAM_FRONT": [], "LIDAR_TOP": []}
-        for i, (k, tick, s_tok) in enumerate(zip(keyframes, ticks, sample_toks)):
+        for i, (k, tick, s_tok) in enumerate(zip(keyframes, ticks, sample_toks, strict=True)):
             ts = scene.tick_timestamp_us(tick)
             t["sample"].append({"token": s_tok, "timestamp": ts, "scene_token": scene_tok,
                                 "prev": sample_toks[i - 1] if i else "",
@@ -128,9 +130,11 @@ def write_nuscenes(scenes: list[Scene], out, *, version: str = "v1.0-mini", came
                 is_cam = channel == "CAM_FRONT"
                 filename = (f"samples/{channel}/{scene.name}__{channel}__{ts}." + ("jpg" if is_cam else "pcd.bin"))
                 row = {"token": sd_tok, "sample_token": s_tok, "ego_pose_token": sd_tok,
-                       "calibrated_sensor_token": cs["token"], "timestamp": ts, "fileformat": "jpg" if is_cam else "pcd",
+                       "calibrated_sensor_token": cs["token"], "timestamp": ts,
+                       "fileformat": "jpg" if is_cam else "pcd",
                        "is_key_frame": True, "height": camera.height if is_cam else 0,
-                       "width": camera.width if is_cam else 0, "filename": filename, "prev": prev_sd[channel], "next": ""}
+                       "width": camera.width if is_cam else 0, "filename": filename,
+                       "prev": prev_sd[channel], "next": ""}
                 if sd_rows[channel]:
                     sd_rows[channel][-1]["next"] = sd_tok
                 sd_rows[channel].append(row)
@@ -142,7 +146,7 @@ def write_nuscenes(scenes: list[Scene], out, *, version: str = "v1.0-mini", came
             cat_tok = categories.setdefault(agent.category, _token("category", agent.category))
             inst_tok = _token("instance", scene.name, agent.track_id)
             anns = []
-            for k, tick, s_tok in zip(keyframes, ticks, sample_toks):
+            for k, tick, s_tok in zip(keyframes, ticks, sample_toks, strict=True):
                 pose = agent.poses[tick]
                 if np.hypot(*(pose[:2] - scene.ego_poses[tick, :2])) > agent_range_m:
                     continue
@@ -151,7 +155,7 @@ def write_nuscenes(scenes: list[Scene], out, *, version: str = "v1.0-mini", came
                              "translation": [float(pose[0]), float(pose[1]), agent.height / 2],
                              "size": [agent.width, agent.length, agent.height], "rotation": _yaw_quaternion(pose[2]),
                              "num_lidar_pts": 10, "num_radar_pts": 0, "prev": "", "next": ""})
-            for a, b in zip(anns, anns[1:]):
+            for a, b in zip(anns, anns[1:], strict=False):
                 a["next"], b["prev"] = b["token"], a["token"]
             if anns:
                 t["instance"].append({"token": inst_tok, "category_token": cat_tok, "nbr_annotations": len(anns),
@@ -194,7 +198,7 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
         tokens = [_token("lidar_pc", scene.name, k, n=16) for k in keyframes]
         frames = []
         polygons, route = scene_map(scene)
-        for i, (k, tick, tok) in enumerate(zip(keyframes, ticks, tokens)):
+        for i, (k, tick, tok) in enumerate(zip(keyframes, ticks, tokens, strict=True)):
             x, y, yaw, v, _, ax, ay = ego_initial_state(scene, tick)
             ego2global = np.eye(4)
             ego2global[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
@@ -266,8 +270,10 @@ def _lh(M_rh) -> np.ndarray:
 
 def write_bench2drive(scenes: list[Scene], out, *, camera=None, render: bool = True, nan_theta_frames=(),
                       none_speed_frames=(), agent_range_m: float = 60.0) -> Path:
-    """Bench2Drive clip folders (``<clip>/anno/%05d.json.gz`` at 10 Hz, ``camera/rgb_front/%05d.jpg``) under
-    ``out``, in CARLA's left-handed frames (world y south, vehicle y right, degrees, half extents).
+    """Bench2Drive clip folders under ``out``, in CARLA's left-handed frames.
+
+    ``<clip>/anno/%05d.json.gz`` at 10 Hz and ``camera/rgb_front/%05d.jpg`` (world y south, vehicle y
+    right, degrees, half extents).
 
     ``nan_theta_frames`` / ``none_speed_frames`` write NaN ``theta`` / None ``speed`` there, as CARLA does.
     """
@@ -301,7 +307,8 @@ def write_bench2drive(scenes: list[Scene], out, *, camera=None, render: bool = T
                               "speed": float(np.hypot(*agent_velocity(a, tick))), "state": "dynamic",
                               "distance": float(np.hypot(ax_ - x, ay_ - y))})
             cmd = route_command(scene, tick)
-            anno = {"x": float(x), "y": float(-y), "theta": float(np.pi / 2 - yaw), "speed": float(scene.ego_speed[tick]),
+            anno = {"x": float(x), "y": float(-y), "theta": float(np.pi / 2 - yaw),
+                    "speed": float(scene.ego_speed[tick]),
                     "acceleration": [0.0, 0.0, 0.0], "angular_velocity": [0.0, 0.0, 0.0], "throttle": 0.0, "steer": 0.0,
                     "brake": 0.0, "reverse": False, "command_near": ROAD_OPTION[cmd], "x_command_near": float(x),
                     "y_command_near": float(-y), "command_far": ROAD_OPTION[cmd], "weather": "synthetic",

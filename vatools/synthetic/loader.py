@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from ..errors import ConfigError
 from ..loaders.folder import FolderLoader
 from .benchmark import ensure_benchmark
 from .pdms_scenes import pdm_scenes
 from .world import SPLITS, make_scene
-from ..errors import ConfigError
 
 
 class SyntheticLoader(FolderLoader):
@@ -41,8 +41,10 @@ class SyntheticLoader(FolderLoader):
         super().__init__(path, split=split, on_error=on_error, verify=verify)
 
     def pdm_scene(self, token: str):
-        """The PDMS inputs of ``token`` (a :class:`~vatools.metrics.pdms.PDMScene`), or None when its anchor
-        has less than the 5 s of future NAVSIM's scenes have."""
+        """The PDMS inputs of ``token`` (a :class:`~vatools.metrics.pdms.PDMScene`), or None.
+
+        None when its anchor has less than the 5 s of future NAVSIM's scenes have.
+        """
         scene_name = token.rsplit("-k", 1)[0]
         index = int(scene_name.rsplit("-", 1)[1])
         return _scene_pdm(self.seed, index).get(token)

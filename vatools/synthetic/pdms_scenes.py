@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import Polygon
 
-from ..metrics.pdms import AGENT_FRAME_DT_S, AGENT_FRAMES, AgentFrame, PDMScene
 from ..frames import wrap_angle
+from ..metrics.pdms import AGENT_FRAME_DT_S, AGENT_FRAMES, AgentFrame, PDMScene
 from .samples import FIRST_ANCHOR, LAST_ANCHOR
 from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
 

@@ -77,6 +77,7 @@ class GroundTexture:
     res: float = BEV_RES_M
 
     def to_texels(self, xy):
+        """Texel coordinates of ground points ``xy`` (metres) in the bird's-eye texture."""
         xy = np.asarray(xy, float)
         return np.stack([(xy[..., 0] - self.x0) / self.res, (xy[..., 1] - self.y0) / self.res], -1)
 
@@ -190,6 +191,7 @@ class FrameRenderer:
         return np.broadcast_to(sky, (self.camera.height, self.camera.width, 3)).astype(np.float32)
 
     def boxes_at(self, tick: int) -> list[Box3D]:
+        """The 3-D boxes of the scene's agents and props at ``tick``."""
         boxes = list(self.boxes_static)
         for a in self.scene.agents:
             x, y, h = a.poses[tick]

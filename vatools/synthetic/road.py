@@ -27,7 +27,7 @@ class Route:
     curvature: np.ndarray
 
     @staticmethod
-    def from_curvature(start_xy, start_heading, segments, ds: float = 0.25) -> "Route":
+    def from_curvature(start_xy, start_heading, segments, ds: float = 0.25) -> Route:
         """Integrate a piecewise-constant curvature profile ``[(length_m, curvature_1/m), ...]``."""
         kappa = np.concatenate([np.full(max(1, int(round(length / ds))), k) for length, k in segments])
         heading = start_heading + np.concatenate([[0.0], np.cumsum(kappa * ds)])
@@ -40,13 +40,14 @@ class Route:
 
     @property
     def length(self) -> float:
+        """The route's arc length in metres."""
         return float(self.s[-1])
 
     def normal(self) -> np.ndarray:
         """Unit left normals ``(P, 2)``."""
         return np.stack([-np.sin(self.heading), np.cos(self.heading)], -1)
 
-    def offset(self, lateral) -> "Route":
+    def offset(self, lateral) -> Route:
         """The path ``lateral`` metres to the left (scalar or per-point array), re-parametrised by arc length."""
         lateral = np.broadcast_to(np.asarray(lateral, float), self.s.shape)
         xy = self.xy + self.normal() * lateral[:, None]

@@ -15,10 +15,10 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import Polygon, box
 
+from ..errors import ConfigError
 from ..frames import global_to_ego_points, global_to_ego_poses, wrap_angle
 from ..schema import AgentBoxes, Camera, Sample
 from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
-from ..errors import ConfigError
 
 DATASET_NAME = "synthetic"
 HISTORY_FRAMES = 4
@@ -78,8 +78,9 @@ def _agent_boxes(scene: Scene, ticks: np.ndarray, exists: np.ndarray, ego_pose, 
     return AgentBoxes(
         centers=rel[:, keep, :2], size=np.broadcast_to(size[keep], (steps, int(keep.sum()), 2)),
         yaw=rel[:, keep, 2], valid=valid[:, keep],
-        category=np.array([a.category for a, k in zip(scene.agents, keep) if k], dtype=object),
-        track_id=np.array([a.track_id for a, k in zip(scene.agents, keep) if k], dtype=object), token=token)
+        category=np.array([a.category for a, k in zip(scene.agents, keep, strict=True) if k], dtype=object),
+        track_id=np.array([a.track_id for a, k in zip(scene.agents, keep, strict=True) if k], dtype=object),
+        token=token)
 
 
 def _drivable(scene: Scene, ego_pose) -> list[np.ndarray]:
@@ -98,6 +99,7 @@ def scene_samples(scene: Scene, *, camera: Camera | None = None, frame_refs=None
     """Every anchor sample of ``scene``.
 
     Args:
+        scene: a simulated scene (:func:`~vatools.synthetic.world.make_scene`).
         camera: the camera stored in each sample (default :func:`default_camera`).
         frame_refs: optional mapping (or sequence) from simulation tick to a frame reference (path or array).
         frame_stride_ticks: ticks between frames: 5 for 2 Hz frames (the benchmark), 1 for 10 Hz video. The

@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
@@ -77,8 +76,10 @@ class AgentTrack:
 
 @dataclass
 class LaneLine:
-    """A painted line ``(P, 2)`` (global): ``kind`` is ``"edge"`` (solid white), ``"centre"`` (solid yellow)
-    or ``"dashed"`` (white lane divider)."""
+    """A painted line ``(P, 2)`` (global).
+
+    ``kind`` is ``"edge"`` (solid white), ``"centre"`` (solid yellow) or ``"dashed"`` (white lane divider).
+    """
 
     points: np.ndarray
     kind: str
@@ -86,8 +87,11 @@ class LaneLine:
 
 @dataclass
 class MapLane:
-    """A lane polygon for map-based metrics (PDMS): ``ring (P, 2)`` global, ``layer`` ``"lane"`` or
-    ``"lane_connector"``, ``on_route`` when it carries the ego's direction of travel on its route."""
+    """A lane polygon for map-based metrics (PDMS).
+
+    ``ring (P, 2)`` global, ``layer`` ``"lane"`` or ``"lane_connector"``, ``on_route`` when it carries
+    the ego's direction of travel on its route.
+    """
 
     lane_id: str
     layer: str
@@ -131,9 +135,11 @@ class Scene:
 
     @property
     def num_keyframes(self) -> int:
+        """Keyframes in the scene (2 Hz)."""
         return (len(self.ego_poses) - 1) // TICKS_PER_KEYFRAME + 1
 
     def tick_timestamp_us(self, tick: int) -> int:
+        """The timestamp of ``tick`` in integer microseconds."""
         return self.start_timestamp_us + int(round(tick * TICK_DT_S * 1e6))
 
 

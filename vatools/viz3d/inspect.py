@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..results import PER_SAMPLE, PREDICTIONS, read_run
 from ..errors import ConfigError
+from ..results import PER_SAMPLE, PREDICTIONS, read_run
 
 
 def open_run_dataset(summary: dict):
@@ -52,7 +52,7 @@ def inspect_run(run_dir, *, token: str | None = None, out=None, all_collisions: 
     else:
         targets = [Path(out)]
     written = []
-    for t, target in zip(tokens, targets):
+    for t, target in zip(tokens, targets, strict=True):
         rec = records[t]
         vo = {"sim2": rec["vo_track_sim2"]} if rec.get("vo_track_sim2") else None
         scene = build_scene(loader.get(t), preds.get(t), rec, vo_tracks=vo, **ego)
@@ -104,7 +104,7 @@ def render_png(glb_path, png_path, *, elev: float = 35.0, azim: float = -120.0) 
         T = node_transform_in_ego(scene, node)
         v = geom.vertices @ T[:3, :3].T + T[:3, 3]
         fc = np.asarray(geom.visual.face_colors, float) / 255.0
-        for f, c in zip(geom.faces, fc):
+        for f, c in zip(geom.faces, fc, strict=True):
             polys.append(v[f])
             colors.append(c)
     depth = np.array([p[:, 2].mean() for p in polys])

@@ -47,6 +47,7 @@ EGO_TO_GLTF = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1
 
 
 def category_style(category: str):
+    """``(RGBA colour, box height in metres)`` of an agent box of ``category``."""
     for prefix, style in CATEGORY_STYLE.items():
         if category.startswith(prefix):
             return style
@@ -105,9 +106,12 @@ def build_scene(sample: Sample, prediction: Prediction | None = None, record: di
     """The scene of ``sample`` (see the module docstring for frames and node names).
 
     Args:
+        sample: the scored sample (its agents, drivable area, camera and GT trajectory).
         prediction: the model's prediction for the token (its trajectory is drawn as ego boxes).
         record: the run's per-sample row (``collision_<t>s`` flags mark colliding prediction steps).
-        ego_*: the ego box; its centre is ``ego_offset_m`` ahead of the trajectory point.
+        ego_length_m: ego box length.
+        ego_width_m: ego box width.
+        ego_offset_m: the ego box centre ahead of the trajectory point.
         vo_tracks: ``{name: (K, 2) ego-frame points}`` of aligned visual-odometry tracks.
     """
     scene = trimesh.Scene()

@@ -9,7 +9,7 @@ third-party model would. See :mod:`.config` (token layout, presets), :mod:`.dit`
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from vatools.schema import Prediction, Sample
 
@@ -20,11 +20,14 @@ __all__ = ["UniverseConfig", "UniverseModel", "Universe", "PRESETS"]
 
 
 class UniverseModel:
-    """``UniverseModel(config)`` builds a randomly initialised model of a config (architecture checks);
-    ``UniverseModel(checkpoint=PATH)`` loads trained weights, and ``checkpoint="demo-novid"`` (or ``"demo"``) a
-    checkpoint shipped with vatools; with neither, the ``demo`` checkpoint is loaded. Shipped checkpoints are
-    sha256-checked. ``predict(samples, mode, steps, seed)`` follows the plugin protocol; the same seed gives
-    the same predictions in any process."""
+    """The UNIVERSE model plugin.
+
+    ``UniverseModel(config)`` builds a randomly initialised model of a config (architecture checks);
+    ``UniverseModel(checkpoint=PATH)`` loads trained weights, and ``checkpoint="demo-novid"`` (or
+    ``"demo"``) a checkpoint shipped with vatools; with neither, the ``demo`` checkpoint is loaded. Shipped
+    checkpoints are sha256-checked. ``predict(samples, mode, steps, seed)`` follows the plugin protocol;
+    the same seed gives the same predictions in any process.
+    """
 
     name = "universe"
     modes = MODES
@@ -58,18 +61,22 @@ class UniverseModel:
 
     @property
     def config(self) -> UniverseConfig:
+        """The model's :class:`UniverseConfig`."""
         return self.model.cfg
 
     @staticmethod
     def train(config: str, samples, out, *, resume: bool = False, **overrides) -> dict:
-        """Train a UNIVERSE preset on ``samples`` (``vatools train universe --config PRESET``); see
-        :func:`.train.train`."""
+        """Train a UNIVERSE preset on ``samples`` (``vatools train universe --config PRESET``).
+
+        See :func:`.train.train`.
+        """
         from .train import train
 
         return train(config, samples, out, resume=resume, **overrides)
 
     def predict(self, samples: Sequence[Sample], mode: str = "trajectory", steps: int | None = None,
                 seed: int | None = None) -> list[Prediction]:
+        """Predictions of ``samples`` in ``mode`` with ``steps`` Euler steps; same seed, same output."""
         if mode not in MODES:
             raise ValueError(f"model 'universe' has no mode {mode!r}; it supports {MODES}")
         steps = steps or self.steps or self.config.steps

@@ -1,5 +1,8 @@
-"""UNIVERSE checkpoints: safetensors (tensors only, never executed) with the config in the metadata, checked
-against a sha256 before loading; training state with ``torch.load(weights_only=True)``."""
+"""UNIVERSE checkpoints: safetensors with the config in the metadata, sha256-checked before loading.
+
+Safetensors hold tensors only and never execute; the training state is read with
+``torch.load(weights_only=True)``.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +12,6 @@ import os
 from importlib import resources
 from pathlib import Path
 
-
 from .config import UniverseConfig
 from .model import Universe
 
@@ -17,6 +19,7 @@ FORMAT = "vatools-universe-1"
 
 
 def file_sha256(path) -> str:
+    """The sha256 of the file at ``path`` (hex)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -68,8 +71,11 @@ SHIPPED = ("demo", "demo-novid")
 
 
 def shipped_checkpoint(name: str = "demo") -> tuple[Path, dict]:
-    """A checkpoint shipped with vatools (trained on the synthetic benchmark's train split) and its record:
-    ``demo`` (UNIVERSE) or ``demo-novid`` (its ablation without video co-training)."""
+    """A checkpoint shipped with vatools and its record.
+
+    ``demo`` (UNIVERSE) or ``demo-novid`` (its ablation without video co-training), both trained on the
+    synthetic benchmark's train split.
+    """
     if name not in SHIPPED:
         raise ValueError(f"no shipped UNIVERSE checkpoint {name!r}; shipped: {SHIPPED}")
     folder = resources.files("vatools.plugins.universe").joinpath("checkpoints")

@@ -25,6 +25,7 @@ CELL, SUB = 16, 4
 
 
 class PatchPCACodec(nn.Module):
+    """Video latents by PCA of 16 x 16 pixel cells (fitted to training frames)."""
     def __init__(self, latent_channels: int, image_hw: tuple[int, int]):
         super().__init__()
         self.channels, self.image_hw = latent_channels, tuple(image_hw)
@@ -46,7 +47,8 @@ class PatchPCACodec(nn.Module):
         return x.reshape(N, hh // SUB, ww // SUB, SUB * SUB * 3)
 
     @torch.no_grad()
-    def fit(self, frames: np.ndarray) -> "PatchPCACodec":
+    def fit(self, frames: np.ndarray) -> PatchPCACodec:
+        """Fit the PCA basis to uint8 frames ``(N, H, W, 3)``; returns ``self``."""
         cells = self._cells(frames).reshape(-1, SUB * SUB * 3).double()
         mean = cells.mean(0)
         u, s, vt = torch.linalg.svd(cells - mean, full_matrices=False)
@@ -96,10 +98,12 @@ class ToyTextEncoder(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, num_layers=2, enable_nested_tensor=False)
 
     def tokenize(self, text: str) -> list[int]:
+        """Token ids of ``text``: its lower-case words hashed into the vocabulary (at most ``text_len``)."""
         words = re.findall(r"[a-z0-9]+", (text or "").lower())[:self.text_len]
         return [1 + zlib.crc32(w.encode()) % (self.VOCAB - 1) for w in words]
 
     def encode(self, texts: list[str]) -> torch.Tensor:
+        """Text features ``(B, L, D)`` of ``texts``."""
         out = torch.zeros(len(texts), self.text_len, self.embed.embedding_dim)
         for i, t in enumerate(texts):
             ids = self.tokenize(t)

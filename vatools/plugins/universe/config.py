@@ -23,6 +23,7 @@ VARIANTS = ("shared", "two_dit")
 
 @dataclass(frozen=True)
 class UniverseConfig:
+    """The geometry, token layout, mask variant and sampler settings of a UNIVERSE model."""
     name: str = "tiny-test"
     dim: int = 256
     heads: int = 8
@@ -65,32 +66,39 @@ class UniverseConfig:
 
     @property
     def head_dim(self) -> int:
+        """Attention head width (``dim / heads``)."""
         return self.dim // self.heads
 
     @property
     def grid(self) -> tuple[int, int]:
+        """Latent patch grid ``(rows, columns)`` of one frame."""
         return self.latent_hw[0] // self.patch, self.latent_hw[1] // self.patch
 
     @property
     def tokens_per_frame(self) -> int:
+        """Video tokens per latent frame."""
         return self.grid[0] * self.grid[1]
 
     @property
     def token_counts(self) -> dict[str, int]:
+        """Token counts per group: ``C`` (context), ``V`` (video), ``A`` (action)."""
         return {"C": self.hist_latent_frames * self.tokens_per_frame + 1,
                 "V": self.fut_latent_frames * self.tokens_per_frame, "A": self.traj_points}
 
     def to_dict(self) -> dict:
+        """Every field as JSON-safe values (stored in checkpoints)."""
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "UniverseConfig":
+    def from_dict(cls, d: dict) -> UniverseConfig:
+        """A config from :meth:`to_dict`'s record."""
         fields = {f.name for f in dataclasses.fields(cls)}
         d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in fields}
         return cls(**d)
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> "UniverseConfig":
+    def preset(cls, name: str, **overrides) -> UniverseConfig:
+        """A named preset (:data:`PRESETS`), optionally with fields overridden."""
         if name not in PRESETS:
             raise ValueError(f"unknown UNIVERSE preset {name!r}; expected one of {tuple(PRESETS)}")
         return dataclasses.replace(PRESETS[name], **overrides)

@@ -77,17 +77,20 @@ def apply_rope(x: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
 
 
 class RMSNorm(nn.Module):
+    """Root-mean-square normalisation with a learned scale."""
     def __init__(self, dim: int, eps: float = 1e-6):
         super().__init__()
         self.weight = nn.Parameter(torch.ones(dim))
         self.eps = eps
 
     def forward(self, x):
+        """``x`` normalised over its last axis."""
         x32 = x.float()
         return (x32 * torch.rsqrt(x32.pow(2).mean(-1, keepdim=True) + self.eps)).to(x.dtype) * self.weight
 
 
 class Block(nn.Module):
+    """One adaLN-Zero transformer block: group-split self-attention, text cross-attention, MLP."""
     def __init__(self, cfg: UniverseConfig):
         super().__init__()
         d = cfg.dim
@@ -116,6 +119,7 @@ class Block(nn.Module):
         return q, k, self._split(self.v(h))
 
     def text_kv(self, text):
+        """Keys and values of the text tokens for the cross-attention (computed once per sample)."""
         return self._split(self.norm_ck(self.ck(text))), self._split(self.cv(text))
 
     def finish(self, x, attn, mod, text_kv):
@@ -185,7 +189,7 @@ class UniverseDiT(nn.Module):
         nn.init.zeros_(self.traj_out[2].weight)
 
     @torch.no_grad()
-    def perturb(self, std: float = 0.05, seed: int = 0) -> "UniverseDiT":
+    def perturb(self, std: float = 0.05, seed: int = 0) -> UniverseDiT:
         """Randomise every zero-initialised tensor (tests: at adaLN-Zero init the blocks are the identity)."""
         g = torch.Generator().manual_seed(seed)
         for p in self.parameters():
@@ -221,20 +225,24 @@ class UniverseDiT(nn.Module):
         return z.reshape(B, Fr * (H // p) * (W // p), C * p * p)
 
     def unpatchify(self, x: torch.Tensor, frames: int) -> torch.Tensor:
+        """Video latents ``(B, C, F, h, w)`` from ``F`` frames of patch tokens."""
         p, (gh, gw), C = self.cfg.patch, self.cfg.grid, self.cfg.latent_channels
         B = x.shape[0]
         x = x.reshape(B, frames, gh, gw, C, p, p).permute(0, 4, 1, 2, 5, 3, 6)
         return x.reshape(B, C, frames, gh * p, gw * p)
 
     def embed_context(self, hist_latents, velocity):
+        """Context tokens: patch-embedded history latents and the velocity token."""
         vid = self.video_in(self.patchify(hist_latents)) + self.modality[0]
         vel = self.vel_in(velocity)[:, None] + self.modality[1]
         return torch.cat([vid, vel], 1)
 
     def embed_video(self, z):
+        """Video tokens of noisy future latents ``z``."""
         return self.video_in(self.patchify(z)) + self.modality[2]
 
     def embed_traj(self, a):
+        """Waypoint tokens of noisy actions ``a``."""
         return self.traj_in(a) + self.modality[3]
 
     # ------------------------------------------------------------------------------------ core
@@ -242,9 +250,12 @@ class UniverseDiT(nn.Module):
         return 1 if (self.cfg.variant == "two_dit" and group == "A") else 0
 
     def prefill(self, context_tokens, text_emb, groups=("V", "A")) -> list:
-        """Per backbone and layer: C's K/V (C sees only C, so they are the same at every flow step) and the text
-        K/V, for the backbones the future ``groups`` use (None for the others). Not valid for ``mask="full"``,
-        where C sees the future groups."""
+        """Per backbone and layer, the context's and the text's keys and values.
+
+        C sees only C, so its K/V are the same at every flow step; they are computed for the backbones the
+        future ``groups`` use (None for the others). Not valid for ``mask="full"``, where C sees the future
+        groups.
+        """
         if self.cfg.mask == "full":
             raise ValueError("mask='full' lets C see V and A: its keys change every step and cannot be prefilled")
         text = self.text_proj(text_emb)
@@ -266,8 +277,10 @@ class UniverseDiT(nn.Module):
         return caches
 
     def forward_groups(self, groups: dict, p: torch.Tensor, text_emb=None, cache=None, attention: str = "split"):
-        """One network evaluation. ``groups`` maps ``"C"`` (unless ``cache``), ``"V"``, ``"A"`` to token
-        embeddings; ``p (B,)`` is the flow time of V and A. Returns the output tokens of every future group.
+        """One network evaluation; returns the output tokens of every future group.
+
+        ``groups`` maps ``"C"`` (unless ``cache``), ``"V"``, ``"A"`` to token embeddings; ``p (B,)`` is the
+        flow time of V and A.
 
         ``attention="split"`` makes one attention call per query group against its visible key groups;
         ``"mask"`` concatenates everything into one call with a boolean visibility mask (a reference path).

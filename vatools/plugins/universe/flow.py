@@ -13,15 +13,18 @@ import torch
 
 
 def noisy(y0: torch.Tensor, eps: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """The point ``(1 - p) eps + p y0`` at flow time ``p`` (0 = noise, 1 = data)."""
     p = p.reshape(-1, *([1] * (y0.dim() - 1)))
     return (1 - p) * eps + p * y0
 
 
 def target(y0: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+    """The velocity target ``v = y0 - eps`` (the paper's convention)."""
     return y0 - eps
 
 
 def wan_timestep(p: torch.Tensor) -> torch.Tensor:
+    """Wan's timestep ``1000 (1 - p)`` of flow time ``p``."""
     return 1000.0 * (1.0 - p)
 
 
@@ -31,6 +34,7 @@ def from_wan_velocity(u: torch.Tensor) -> torch.Tensor:
 
 
 def shifted_sigma(s: torch.Tensor, shift: float) -> torch.Tensor:
+    """Noise level ``s`` after the sampler's ``shift`` (``shift s / (1 + (shift - 1) s)``)."""
     return shift * s / (1 + (shift - 1) * s)
 
 
@@ -46,4 +50,5 @@ def sample_p(n: int, shift: float, generator: torch.Generator | None = None) -> 
 
 
 def euler_step(y: torch.Tensor, v: torch.Tensor, p: float, p_next: float) -> torch.Tensor:
+    """One Euler step of ``y`` from flow time ``p`` to ``p_next`` along velocity ``v``."""
     return y + (p_next - p) * v

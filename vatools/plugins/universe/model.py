@@ -31,6 +31,7 @@ MODES = ("trajectory", "video", "joint")
 
 @dataclass
 class Conditioning:
+    """A batch's conditioning: history latents, velocity, text and the constant-velocity rollout."""
     tokens: list[str]
     hist: torch.Tensor          # (B, C, Fh, h, w)
     velocity: torch.Tensor      # (B, 2)
@@ -48,6 +49,7 @@ def _clip(refs, n: int) -> np.ndarray:
 
 
 class Universe(nn.Module):
+    """UNIVERSE: the DiT, its codec and text encoder, the flow-matching loss and the sampler."""
     def __init__(self, cfg: UniverseConfig, codec=None, text_encoder=None):
         super().__init__()
         self.cfg = cfg
@@ -58,6 +60,7 @@ class Universe(nn.Module):
 
     # ------------------------------------------------------------------------------------ data
     def condition(self, samples) -> Conditioning:
+        """The :class:`Conditioning` of ``samples`` (history frames, velocity, command text)."""
         cfg = self.cfg
         hist = np.stack([_clip(s.history_frames, cfg.history_frames) for s in samples])
         dt = samples[0].trajectory_dt_s
@@ -165,4 +168,5 @@ class Universe(nn.Module):
         return (a * self.traj_scale + cond.cv).double().numpy()
 
     def frames(self, v: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+        """Decoded uint8 frames ``(B, F, H, W, 3)`` of video latents ``v`` at ``size``."""
         return self.codec.decode(v, size, self.cfg.future_frames // self.cfg.fut_latent_frames)

@@ -3,7 +3,8 @@
 Recipe (paper defaults; a preset may change them, see :data:`TRAIN_PRESETS`): AdamW lr 1e-4, weight decay
 0.01, linear warm-up from 1e-3 of the base rate over ``warmup_steps`` then constant, EMA 0.999 of the weights
 with the usual warm-up ``min(0.999, (1 + step) / (10 + step))`` (the EMA weights are what the checkpoint
-stores), gradient accumulation, bf16 autocast where the device has it (CUDA; ``bf16=True`` forces it on CPU). The codec's PCA basis is fitted first on training frames. Every
+stores), gradient accumulation, bf16 autocast where the device has it (CUDA; ``bf16=True`` forces it on CPU).
+The codec's PCA basis is fitted first on training frames. Every
 ``save_every`` steps the training state (model, EMA, optimiser, schedule, step, RNG) goes to
 ``train_state.pt``, from which ``resume=True`` continues; it is loaded with ``weights_only=True``.
 """
@@ -31,6 +32,7 @@ log = logging.getLogger("vatools.universe")
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """The optimiser, schedule, EMA and checkpointing settings of a training run."""
     steps: int = 1000
     batch_size: int = 16
     lr: float = 1e-4
@@ -84,6 +86,7 @@ class _Data:
 
 
 def fit_codec(model: Universe, samples, n_frames: int, seed: int) -> None:
+    """Fit the codec's PCA basis to ``n_frames`` frames drawn from ``samples``."""
     rng = np.random.default_rng(seed)
     picks = rng.choice(len(samples), size=min(n_frames, len(samples)), replace=False)
     frames = np.concatenate([_clip(samples[i].history_frames[-1:], 1) for i in sorted(picks)])
@@ -141,9 +144,9 @@ def train(model_config: UniverseConfig | str, samples, out, *, train_config: Tra
         with torch.no_grad():
             # EMA with the usual warm-up, so a short run's average is not half its random init
             decay = min(tc.ema, (1 + step) / (10 + step))
-            for pe, pm in zip(ema.parameters(), model.parameters()):
+            for pe, pm in zip(ema.parameters(), model.parameters(), strict=True):
                 pe.lerp_(pm, 1 - decay)
-            for be, bm in zip(ema.buffers(), model.buffers()):
+            for be, bm in zip(ema.buffers(), model.buffers(), strict=True):
                 be.copy_(bm)
         losses.append(float(parts["loss"].detach()))
         if hasattr(bar, "set_postfix"):

@@ -1,5 +1,7 @@
-"""The ``wan22`` backend: Wan2.2's VAE (diffusers ``AutoencoderKLWan``) and umT5 text encoder (transformers
-``UMT5EncoderModel``) behind the codec and text-encoder protocols of :mod:`.codec` (extra ``vatools[wan]``).
+"""The ``wan22`` backend: Wan2.2's VAE and umT5 text encoder behind the codec protocols.
+
+diffusers ``AutoencoderKLWan`` and transformers ``UMT5EncoderModel`` behind the codec and text-encoder
+protocols of :mod:`.codec` (extra ``vatools[wan]``).
 
 Everything loads from a local diffusers-layout folder only (``vae/``, ``text_encoder/``, ``tokenizer/``;
 ``local_files_only=True``, nothing is downloaded). The latent normalisation ``z' = (z - mean) / std`` is done
@@ -78,6 +80,7 @@ class UMT5TextEncoder:
 
     @torch.no_grad()
     def encode(self, texts: list[str]) -> torch.Tensor:
+        """umT5 features ``(B, L, D)`` of ``texts``."""
         batch = self.tokenizer(list(texts), padding="max_length", truncation=True, max_length=self.text_len,
                                return_tensors="pt")
         ids, mask = batch["input_ids"].to(self.device), batch["attention_mask"].to(self.device)
@@ -138,8 +141,11 @@ def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
 
 
 def load_wan_transformer(dit, root=None, state: dict | None = None) -> list[str]:
-    """Load Wan2.2 transformer weights (a local diffusers folder's ``transformer/`` or a state dict) into
-    ``dit``; returns the UniverseDiT parameters that stay as initialised (the trajectory-side modules)."""
+    """Load Wan2.2 transformer weights into ``dit``.
+
+    From a local diffusers folder's ``transformer/`` or a state dict; returns the UniverseDiT parameters that
+    stay as initialised (the trajectory-side modules).
+    """
     if state is None:
         _require()
         from diffusers import WanTransformer3DModel
