@@ -20,7 +20,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from vatools.errors import ConfigError, DatasetError
-from vatools.schema import Sample
+from vatools.schema import ModelInput, Sample, Targets
 
 ON_ERROR = ("raise", "skip")
 
@@ -95,6 +95,14 @@ class SampleIndex(ABC):
                 continue
             keep.append(t)
         return keep
+
+    def inputs(self, token: str) -> ModelInput:
+        """What a model may see of ``token`` (:meth:`vatools.schema.Sample.model_input`)."""
+        return self.get(token).model_input()
+
+    def targets(self, token: str) -> Targets:
+        """What ``token`` is scored against (:meth:`vatools.schema.Sample.targets`)."""
+        return self.get(token).targets()
 
     def get(self, token: str) -> Sample:
         """The sample of ``token``."""

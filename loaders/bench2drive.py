@@ -170,6 +170,7 @@ class Bench2DriveLoader(SampleIndex):
             token=token, dataset=self.name, scene=clip, timestamp_us=int(f * 1_000_000 // FPS), trajectory=traj,
             trajectory_valid=valid, trajectory_dt_s=STEP / FPS, ego_velocity=np.array([float(speed), 0.0]),
             history_frames=tuple(frames[:HISTORY]), future_frames=tuple(frames[HISTORY:]), frame_dt_s=STEP / FPS,
+            history_timestamps_us=np.array([h * 1_000_000 // FPS for h in hist], np.int64),
             history_poses=history_poses, command=ROAD_OPTION.get(anno.get("command_near"), "straight"),
             agents=self._agents(clip, [f] + fut, np.concatenate([[True], valid]), ego, token),
             camera=self._camera(anno, clip, f, token),

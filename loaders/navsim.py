@@ -184,6 +184,7 @@ class NavsimLoader(SampleIndex):
             timestamp_us=times[self.history - 1],
             trajectory=traj, trajectory_valid=fut_valid, trajectory_dt_s=FRAME_DT_S, ego_velocity=dyn[:2],
             history_frames=tuple(frame_paths[:self.history]), history_valid=hist_valid,
+            history_timestamps_us=np.array(times[:self.history], np.int64), ego_acceleration=dyn[2:4],
             future_frames=tuple(frame_paths[self.history:self.history + n_valid]), frame_dt_s=FRAME_DT_S,
             history_poses=rel[:self.history], command=command,
             agents=self._agents(window[self.history - 1:self.history + TRAJECTORY_POSES],

@@ -266,6 +266,7 @@ class NuScenesLoader(SampleIndex):
         pad = self.history - len(hist)
         hist_tokens = [hist[0]] * pad + hist
         hist_valid = np.concatenate([np.zeros(pad, bool), h_grid])
+        hist_ts = np.array([poses[h][1] for h in hist_tokens], np.int64)
         history_poses = global_to_ego_poses(np.stack([poses[h][0] for h in hist_tokens]), ego)
         velocity = self._velocity(chain, i, ego)
         camera, _ = self._camera(token)
@@ -290,7 +291,8 @@ class NuScenesLoader(SampleIndex):
             trajectory=traj, trajectory_valid=valid, trajectory_dt_s=KEYFRAME_DT_S, ego_velocity=velocity,
             history_frames=tuple(frames[:self.history]), history_valid=hist_valid,
             future_frames=tuple(frames[self.history:]), frame_dt_s=KEYFRAME_DT_S, history_poses=history_poses,
-            command=command, agents=self._agents([token] + fut, valid, ego, token), camera=camera, meta=meta)
+            command=command, agents=self._agents([token] + fut, valid, ego, token), camera=camera, meta=meta,
+            history_timestamps_us=hist_ts, command_privileged=self.command_mode == "gt_future")
 
     def _pose_channel(self, token: str) -> str:
         data = self._keyframe_data.get(token, {})

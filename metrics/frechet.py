@@ -207,8 +207,12 @@ def _sqrt_psd(sigma: np.ndarray) -> np.ndarray:
     return (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
 
 
-def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2) -> float:
-    """Fréchet distance between two Gaussians given by mean vectors and covariance matrices."""
+def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True) -> float:
+    """Fréchet distance between two Gaussians given by mean vectors and covariance matrices.
+
+    A distance is never negative: round-off below 0 (a few 1e-12 of the traces, more with rank-deficient
+    covariances) is clipped to 0 unless ``clip=False`` asks for the raw value.
+    """
     mu1, mu2 = np.asarray(mu1, np.float64), np.asarray(mu2, np.float64)
     s1, s2 = np.asarray(sigma1, np.float64), np.asarray(sigma2, np.float64)
     if mu1.shape != mu2.shape or s1.shape != s2.shape or s1.shape != (mu1.size, mu1.size):
@@ -218,10 +222,11 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2) -> float:
     eig = np.linalg.eigvalsh((inner + inner.T) / 2)
     tr_sqrt = np.sqrt(np.clip(eig, 0.0, None)).sum()
     diff = mu1 - mu2
-    return float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * tr_sqrt)
+    raw = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * tr_sqrt)
+    return max(raw, 0.0) if clip else raw
 
 
-def frechet_distance(a: GaussianStats, b: GaussianStats) -> float:
+def frechet_distance(a: GaussianStats, b: GaussianStats, *, clip: bool = True) -> float:
     """Fréchet distance between two :class:`GaussianStats` (warns when n <= d: rank-deficient covariance).
 
     Example:
@@ -235,11 +240,13 @@ def frechet_distance(a: GaussianStats, b: GaussianStats) -> float:
         ProtocolMismatchError: ``a`` and ``b`` carry different protocols or weights.
     """
     check_same_protocol(a, b, "compare")
+    if a.n == b.n and np.array_equal(a.mean, b.mean) and np.array_equal(a.m2, b.m2):
+        return 0.0   # identical statistics: exactly 0, not the round-off of the square roots
     for name, s in (("a", a), ("b", b)):
         if s.dim is not None and s.n <= s.dim:
             warnings.warn(f"statistics {name} have n = {s.n} <= d = {s.dim}: the covariance is rank-deficient and "
                           "the distance is biased (use more samples)", RuntimeWarning, stacklevel=2)
-    return frechet_distance_from_moments(a.mean, a.cov, b.mean, b.cov)
+    return frechet_distance_from_moments(a.mean, a.cov, b.mean, b.cov, clip=clip)
 
 
 def kid(features_a, features_b, *, subsets: int = 100, subset_size: int = 1000, seed: int = 0) -> tuple[float, float]:

@@ -13,6 +13,7 @@ class ShuffledVideo:
     """GT trajectory with the GT future frames in a wrong order: the video contradicts the trajectory."""
 
     name, modes = "shuffled_video", ("joint",)
+    privileged = True   # built from the GT: it must declare it to see the sample
 
     def predict(self, samples, mode="joint"):
         rng = np.random.default_rng(0)
@@ -39,7 +40,7 @@ def test_consistency_moves_the_right_way(tmp_path):
     assert len(rows) == 10 and np.isclose(np.nanmean([r["consistency_sim2"] for r in rows]), g)
     # the interchange file keeps the video as frame paths, and the CLI model row reproduces the figure
     out = tmp_path / "table"
-    assert main(["consistency", "--scenes", "6", "--seed", "3", "--limit", "10", "--trajectories",
+    assert main(["consistency", "--scenes", "6", "--seed", "3", "--split", "all", "--limit", "10", "--trajectories",
                  str(tmp_path / "gt" / "predictions.parquet"), "--label", "oracle", "--out", str(out)]) == 0
     table = (out / "consistency.md").read_text()
     gt_row = next(line for line in table.splitlines() if line.startswith("| GT reference"))

@@ -76,9 +76,23 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_warns_when_n_not_above_d():
-    a = GaussianStats().update(np.random.default_rng(4).normal(size=(10, 16)))
+    rng = np.random.default_rng(4)
+    a, b = GaussianStats().update(rng.normal(size=(10, 16))), GaussianStats().update(rng.normal(size=(10, 16)))
     with pytest.warns(RuntimeWarning, match="n = 10 <= d = 16"):
-        frechet_distance(a, a)
+        frechet_distance(a, b)
+
+
+def test_identical_statistics_are_exactly_zero_and_no_distance_is_negative():
+    # identical sets: 0 exactly (the square roots of the eigenvalues would leave round-off of either sign)
+    x = np.random.default_rng(6).normal(size=(12, 40))          # n < d: rank-deficient, the noisy case
+    a, b = GaussianStats().update(x), GaussianStats().update(x)
+    assert frechet_distance(a, b) == 0.0
+    # equal moments computed another way (two halves merged) are not bit-identical: the raw value may go below
+    # 0 by round-off, the reported one never does
+    c = GaussianStats().update(x[:5]).merge(GaussianStats().update(x[5:]))
+    with pytest.warns(RuntimeWarning):
+        raw, value = frechet_distance(a, c, clip=False), frechet_distance(a, c)
+    assert abs(raw) < 1e-5 and value == max(raw, 0.0) >= 0.0
 
 
 def test_kid():

@@ -70,7 +70,7 @@ def test_missing_predictions_are_an_error_unless_allowed(tmp_path):
     dropped = list(preds)[0]
     del preds[dropped]
     write_predictions(tmp_path / "partial.jsonl", preds)
-    with pytest.raises(PredictionsFileError, match="1 of .* have no prediction"):
+    with pytest.raises(PredictionsFileError, match="1 dataset tokens have no prediction"):
         score(tmp_path / "partial.jsonl", "synthetic", dataset_options=OPTS)
     r = score(tmp_path / "partial.jsonl", "synthetic", dataset_options=OPTS, allow_missing=True)
     assert r.summary["missing_predictions"] == {"count": 1, "tokens": [dropped]}
@@ -81,15 +81,15 @@ def test_refuses_to_overwrite_a_finished_run(tmp_path, capsys):
     evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
     with pytest.raises(RunDirectoryError):
         evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
-    args = ["evaluate", "--model", "ground_truth", "--scenes", "5", "--seed", "1", "--out", str(tmp_path / "run")]
+    args = ["evaluate", "--model", "ground_truth", "--scenes", "5", "--seed", "1", "--split", "all", "--out", str(tmp_path / "run")]
     assert main(args) == 2 and "already there" in capsys.readouterr().err
     assert main(args + ["--overwrite"]) == 0
 
 
 def test_cli_score_and_evaluate(tmp_path, capsys):
-    assert main(["evaluate", "--model", "constant_velocity", "--scenes", "5", "--seed", "1",
+    assert main(["evaluate", "--model", "constant_velocity", "--scenes", "5", "--seed", "1", "--split", "all",
                  "--out", str(tmp_path / "a")]) == 0
-    assert main(["score", str(tmp_path / "a" / "predictions.parquet"), "--scenes", "5", "--seed", "1",
+    assert main(["score", str(tmp_path / "a" / "predictions.parquet"), "--scenes", "5", "--seed", "1", "--split", "all",
                  "--out", str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
     assert "L2 3s" in out and "constant_velocity" in out and "'vatools'" in out

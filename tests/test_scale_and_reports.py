@@ -149,10 +149,9 @@ def test_markdown_table_marks_the_best_and_names_the_protocol(two_runs, capsys):
                  "--layout", "planning"]) == 0
     text = capsys.readouterr().out
     lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
-    assert lines[0].split("|")[1].strip() == "Method" and lines[-1].split("|")[1].strip() == "GT"
-    gt_cells, cv_cells = lines[-1].split("|")[2:-1], lines[1].split("|")[2:-1]
-    assert all(c.strip().startswith("**") for c in gt_cells)      # GT is best (or tied) in every column
-    assert not any("**" in c for c in cv_cells[:4])              # constant velocity's L2 is never the best
+    # the oracle is marked privileged and never ranked; with one ranked row left nothing is bold
+    assert lines[0].split("|")[1].strip() == "Method" and lines[-1].split("|")[1].strip() == "GT †"
+    assert "**" not in text and "† privileged" in text
     assert "protocol vatools" in text
     main(["table", str(two_runs / "constant_velocity"), str(two_runs / "ground_truth"), "--layout", "navsim"])
     assert "PDMS" in capsys.readouterr().out

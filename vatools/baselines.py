@@ -52,6 +52,8 @@ class GroundTruthModel:
 
     name = "ground_truth"
     modes = ("trajectory", "video", "joint")
+    #: an oracle: it receives the whole Sample, ground truth included, and its runs are marked privileged
+    privileged = True
 
     def predict(self, samples: Sequence[Sample], mode: str = "trajectory") -> list[Prediction]:
         """Each sample's GT future (and in video/joint modes its GT future frames)."""

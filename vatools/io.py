@@ -7,6 +7,8 @@ column         type                        meaning
 =============  ==========================  =====================================================
 token          string, unique              the sample token
 trajectory     list of [x, y, yaw] rows    ego frame of the anchor, metres / radians, k = 1..T;
+                                           or [x, y] rows in every row (headings are then derived
+                                           where a convention needs them; PDMS needs yaw);
                                            null only in a video-only row (with a video column)
 dt_s           float > 0                   time between trajectory rows
 video_path     string, optional            a video file or frame folder, relative to the file
@@ -22,6 +24,7 @@ first one. Nothing is dropped silently.
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -66,6 +69,16 @@ class ValidationReport:
     num_rows: int = 0
     problems: list[Problem] = field(default_factory=list)
     missing_tokens: list[str] = field(default_factory=list)
+    predictions: dict = field(default_factory=dict)
+    samples: list = field(default_factory=list)
+
+    def raise_on_problems(self) -> None:
+        """Raise :class:`PredictionsFileError` naming the first problem (and how many more there are)."""
+        if self.problems:
+            p = self.problems[0]
+            more = (f" (and {len(self.problems) - 1} more problems; `vatools validate` lists them)"
+                    if len(self.problems) > 1 else "")
+            raise PredictionsFileError(p.message + more, path=self.path, token=p.token, column=p.column)
 
     @property
     def ok(self) -> bool:
@@ -87,12 +100,16 @@ def _is_jsonl(path: Path) -> bool:
     return path.suffix.lower() in JSONL_SUFFIXES
 
 
-def _read_rows(path: Path) -> tuple[list[str], list[dict]]:
-    """Columns and rows of a predictions file; unreadable files raise PredictionsFileError."""
+def _read_rows(path: Path) -> tuple[list[str], list[dict], list[Problem]]:
+    """Columns, rows and the line-level problems of a predictions file (every bad JSON line is reported).
+
+    Raises:
+        PredictionsFileError: the file is missing or not readable at all.
+    """
     if not path.exists():
         raise PredictionsFileError("file not found", path=str(path))
     if _is_jsonl(path):
-        rows, columns = [], {}
+        rows, columns, problems = [], {}, []
         try:
             text = path.read_text(encoding="utf-8")
         except UnicodeDecodeError as exc:
@@ -103,12 +120,14 @@ def _read_rows(path: Path) -> tuple[list[str], list[dict]]:
             try:
                 row = json.loads(line)
             except json.JSONDecodeError as exc:
-                raise PredictionsFileError(f"line {lineno}: invalid JSON ({exc.msg})", path=str(path)) from None
+                problems.append(Problem(f"line {lineno}: invalid JSON ({exc.msg})"))
+                continue
             if not isinstance(row, dict):
-                raise PredictionsFileError(f"line {lineno}: expected a JSON object", path=str(path))
+                problems.append(Problem(f"line {lineno}: expected a JSON object"))
+                continue
             rows.append(row)
             columns.update(dict.fromkeys(row))
-        return list(columns), rows
+        return list(columns), rows, problems
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -116,7 +135,7 @@ def _read_rows(path: Path) -> tuple[list[str], list[dict]]:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as exc:
         raise PredictionsFileError(f"not a readable Parquet file ({exc})", path=str(path)) from None
-    return table.column_names, table.to_pylist()
+    return table.column_names, table.to_pylist(), []
 
 
 def _check_number(value) -> str | None:
@@ -128,17 +147,34 @@ def _check_number(value) -> str | None:
 
 
 def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None) -> list[Problem]:
-    problems = [Problem(f"missing required column (file has {columns})", column=c)
-                for c in REQUIRED_COLUMNS if c not in columns]
-    if problems:
+    known = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
+    unknown = [c for c in columns if c not in known]
+    problems = []
+    for c in REQUIRED_COLUMNS:
+        if c not in columns:
+            close = difflib.get_close_matches(c, unknown, n=1, cutoff=0.75)
+            hint = f"; column {close[0]!r} looks like a misspelling of it" if close else ""
+            problems.append(Problem(f"missing required column (file has {columns}){hint}", column=c))
+    for c in unknown:
+        close = difflib.get_close_matches(c, known, n=1, cutoff=0.75)
+        if close and close[0] in columns:
+            continue   # both spellings present: the other one is kept as meta
+        if close:
+            problems.append(Problem(f"unknown column (did you mean {close[0]!r}?); other extra columns are kept as "
+                                    "meta, this one looks like a typo", column=c))
+    if any(p.column in REQUIRED_COLUMNS for p in problems):
         return problems
     counts = Counter(r.get("token") for r in rows)
-    lengths = Counter()
+    lengths: Counter = Counter()
+    widths: Counter = Counter()
     for r in rows:
         traj = r.get("trajectory")
         if isinstance(traj, list):
             lengths[len(traj)] += 1
+            if traj and isinstance(traj[0], (list, tuple)):
+                widths[len(traj[0])] += 1
     common_length = lengths.most_common(1)[0][0] if lengths else None
+    common_width = widths.most_common(1)[0][0] if widths else 3
     reported_duplicates = set()
     for i, r in enumerate(rows):
         token = r.get("token")
@@ -161,9 +197,10 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
                 problems.append(Problem(f"{len(traj)} steps, while most rows have {common_length} "
                                         "(inconsistent length across rows)", token=token, column="trajectory"))
             for k, step in enumerate(traj):
-                if not isinstance(step, (list, tuple)) or len(step) != 3:
+                if not isinstance(step, (list, tuple)) or len(step) not in (2, 3) or len(step) != common_width:
                     n = len(step) if isinstance(step, (list, tuple)) else type(step).__name__
-                    problems.append(Problem(f"row {k} has {n} values, expected 3 (x, y, yaw)", token=token,
+                    expect = ("3 (x, y, yaw)" if common_width == 3 else "2 (x, y), as most rows")
+                    problems.append(Problem(f"row {k} has {n} values, expected {expect}", token=token,
                                             column="trajectory"))
                     break
                 bad = next((why for why in map(_check_number, step) if why), None)
@@ -189,39 +226,45 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
 
 
 def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None) -> ValidationReport:
-    """Check a predictions file; every problem is reported, nothing raises for bad content."""
+    """Check a predictions file; every problem is reported (nothing raises for bad content).
+
+    The report's ``predictions`` holds the file's rows as :class:`~vatools.schema.Prediction` objects when
+    the file has no problem.
+    """
     path = Path(path)
     report = ValidationReport(path=str(path))
     try:
-        columns, rows = _read_rows(path)
+        columns, rows, problems = _read_rows(path)
     except PredictionsFileError as exc:
         report.problems.append(Problem(exc.reason))
         return report
     report.num_rows = len(rows)
     expected = None if expected_tokens is None else set(expected_tokens)
+    report.problems.extend(problems)
     report.problems.extend(_check_rows(columns, rows, expected))
     if expected is not None:
         present = {r.get("token") for r in rows}
         report.missing_tokens = sorted(expected - present)
+    if not report.problems:
+        report.predictions = _to_predictions(rows, path.parent)
     return report
+
 
 
 def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None) -> dict[str, Prediction]:
     """Read a predictions file into ``{token: Prediction}``.
 
     Raises:
-        PredictionsFileError: the file is unreadable or a row is invalid (the first problem is named);
-            with ``expected_tokens``, also for unknown tokens (missing ones are the caller's policy).
+        PredictionsFileError: the file is unreadable or a row is invalid (the first problem is named, with the
+            count of the others); with ``expected_tokens``, also for unknown tokens (missing ones are the
+            caller's policy).
     """
-    path = Path(path)
-    columns, rows = _read_rows(path)
-    expected = None if expected_tokens is None else set(expected_tokens)
-    problems = _check_rows(columns, rows, expected)
-    if problems:
-        p = problems[0]
-        more = f" (and {len(problems) - 1} more problems; run `vatools validate`)" if len(problems) > 1 else ""
-        raise PredictionsFileError(p.message + more, path=str(path), token=p.token, column=p.column)
-    base = path.parent
+    report = validate_predictions(path, expected_tokens)
+    report.raise_on_problems()
+    return report.predictions
+
+
+def _to_predictions(rows: list[dict], base: Path) -> dict[str, Prediction]:
     out = {}
     for r in rows:
         video = r.get("video_path")

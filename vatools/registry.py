@@ -43,6 +43,18 @@ class LabelledModel(Protocol):
 
 
 @runtime_checkable
+class PrivilegedModel(Protocol):
+    """Optional: ``privileged = True`` for an oracle that must see the ground truth.
+
+    Such a model gets the whole :class:`~vatools.schema.Sample`; every other model gets a
+    :class:`~vatools.schema.ModelInput`. Its runs are marked privileged in the summary and tables, and never
+    marked best.
+    """
+
+    privileged: bool
+
+
+@runtime_checkable
 class CheckpointedModel(Protocol):
     """Optional: the weights in use (``checkpoint`` path and its ``checkpoint_sha256``) for the run record."""
 

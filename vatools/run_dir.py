@@ -78,13 +78,23 @@ def partial_dir(out: Path | None, fingerprint: dict) -> Path | None:
     return partial
 
 
+def is_privileged(model) -> bool:
+    """Whether ``model`` declares itself an oracle that sees the ground truth (``privileged = True``)."""
+    from .registry import PrivilegedModel
+
+    return isinstance(model, PrivilegedModel) and model.privileged is True
+
+
 def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", batch_size: int = 64,
                 shard_dir: Path | None = None) -> dict:
     """``{token: Prediction}`` for every sample, in batches, checking the model answers every token.
 
-    With ``shard_dir``, each batch is written there as it completes (``predictions-<first index>.parquet``)
-    and batches already there are read back instead of predicted: an interrupted run resumes.
+    The model gets each sample's :class:`~vatools.schema.ModelInput` (the past only); a privileged oracle
+    (:func:`is_privileged`) gets the samples. With ``shard_dir``, each batch is written there as it completes
+    (``predictions-<first index>.parquet``) and batches already there are read back instead of predicted: an
+    interrupted run resumes.
     """
+    privileged = is_privileged(model)
     out: dict[str, Prediction] = {}
     batches = range(0, len(samples), batch_size)
     for i in progress(batches, desc=f"predict {getattr(model, 'name', '')}", unit="batch"):
@@ -97,7 +107,7 @@ def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", b
                                            "or pass overwrite", path=str(shard))
             out.update(done)
             continue
-        preds = model.predict(batch, mode=mode)
+        preds = model.predict(batch if privileged else [s.model_input() for s in batch], mode=mode)
         if len(preds) != len(batch):
             raise PredictionsFileError(f"model {model.name!r} returned {len(preds)} predictions for {len(batch)} "
                                        "samples")

@@ -14,12 +14,11 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from . import registry
-from .errors import ConfigError, DatasetError, PredictionsFileError
+from .errors import DatasetError, PredictionsFileError
 from .families import ScoringContext, create_families, family_names, resolve_names
 from .families.base import FamilyResult
-from .io import read_predictions
 from .results import RunResult, new_summary, token_list_sha256
-from .run_dir import check_out, finish, json_options, partial_dir, peak_rss_mb, predict_all
+from .run_dir import check_out, finish, is_privileged, json_options, partial_dir, peak_rss_mb, predict_all
 from .schema import Prediction
 
 
@@ -59,6 +58,7 @@ def _model_info(model, checkpoint=None) -> dict:
             info["distribution"], info["version"] = row.distribution, row.version
     if isinstance(model, registry.LabelledModel) and model.label:
         info["label"] = model.label
+    info["privileged"] = is_privileged(model)
     if isinstance(model, registry.CheckpointedModel) and model.checkpoint_sha256:
         info["checkpoint"] = model.checkpoint or info["checkpoint"]
         info["checkpoint_sha256"] = model.checkpoint_sha256
@@ -229,13 +229,17 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
           pdms: str | None = "navsim_v1.1", metrics=None, family_options: Mapping | None = None,
           vo_backend: str = "opencv", consistency: bool = True, consistency_max_samples: int | None = None,
           device: str = "auto", video_quality: bool = True, video_max_samples: int | None = None,
-          executor="serial", workers: int | None = None, address: str | None = None,
+          label: str | None = None, executor="serial", workers: int | None = None, address: str | None = None,
           dataset_options: dict | None = None, overwrite: bool = False) -> RunResult:
     """Score a predictions file (or a ``{token: Prediction}`` mapping) against ``dataset``.
 
-    The same metric families as :func:`evaluate` run; videos in the file are scored for consistency and
-    video quality.
+    The file passes exactly the checks of ``vatools validate`` (:func:`vatools.validation.validate`), then the
+    same metric families as :func:`evaluate` run; videos in the file are scored for consistency and video
+    quality. ``label`` names the row in tables (default: the file name's stem).
     """
+    from .results import file_sha256
+    from .validation import validate
+
     out = check_out(out, overwrite)
     families, skipped = choose_families(metrics, family_options, planning=planning, pdms=pdms,
                                         consistency=consistency, vo_backend=vo_backend,
@@ -243,30 +247,23 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
                                         video_quality=video_quality, video_max_samples=video_max_samples,
                                         device=device)
     loader = resolve_dataset(dataset, split=split, root=root, **(dataset_options or {}))
-    expected = loader.tokens()
-    source = None
-    if isinstance(predictions, (str, os.PathLike)):
-        source = str(predictions)
-        predictions = read_predictions(predictions, expected_tokens=expected)
-    elif isinstance(predictions, Mapping):
-        unknown = sorted(set(predictions) - set(expected))
-        if unknown:
-            raise PredictionsFileError(f"{len(unknown)} unknown token(s), e.g. {unknown[0]!r}", token=unknown[0])
-    else:
-        raise ConfigError("predictions must be a file path or a {token: Prediction} mapping")
-    missing = [t for t in expected if t not in predictions]
-    if missing and not allow_missing:
-        raise PredictionsFileError(f"{len(missing)} of {len(expected)} dataset tokens have no prediction "
-                                   f"(first: {missing[0]!r}); pass allow_missing=True (--allow-missing) to score "
-                                   "the rest and report them", path=source)
-    samples = list(loader.iter_samples([t for t in expected if t in predictions]))
-    summary = new_summary(model={"name": "predictions", "distribution": None, "version": None,
-                                 "checkpoint": source, "checkpoint_sha256": None},
+    source = str(predictions) if isinstance(predictions, (str, os.PathLike)) else None
+    report = validate(predictions, loader=loader, families=families)
+    report.raise_on_problems()
+    if report.missing_tokens and not allow_missing:
+        raise PredictionsFileError(f"{len(report.missing_tokens)} dataset tokens have no prediction (first: "
+                                   f"{report.missing_tokens[0]!r}); pass allow_missing=True (--allow-missing) to "
+                                   f"score the {len(report.samples)} others and report them", path=source)
+    samples = report.samples
+    model = {"name": "predictions", "distribution": None, "version": None, "checkpoint": source,
+             "checkpoint_sha256": file_sha256(source) if source else None, "privileged": False,
+             "label": label or (os.path.splitext(os.path.basename(source))[0] if source else "predictions")}
+    summary = new_summary(model=model,
                           dataset=_dataset_info(loader, [s.token for s in samples], dataset_options), protocols={},
                           config={"command": "score", "predictions": source, "allow_missing": allow_missing,
                                   "dataset_options": json_options(dataset_options),
                                   "executor": getattr(executor, "name", executor)})
-    if missing:
-        summary["missing_predictions"] = {"count": len(missing), "tokens": missing}
-    return _score_and_finish(summary, loader, samples, predictions, families, skipped, out, executor=executor,
-                             workers=workers, address=address)
+    if report.missing_tokens:
+        summary["missing_predictions"] = {"count": len(report.missing_tokens), "tokens": report.missing_tokens}
+    return _score_and_finish(summary, loader, samples, report.predictions, families, skipped, out,
+                             executor=executor, workers=workers, address=address)

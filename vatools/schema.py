@@ -16,8 +16,10 @@ Conventions:
   pixels are loaded lazily by :func:`load_frame`.
 
 Objects are validated on construction; errors are :class:`vatools.errors.SchemaError` naming the token and
-the field. (One module of ~430 lines on purpose: the data model's classes validate each other, and every
-loader, model and plugin imports them from this one place.)
+the field. A :class:`Sample` splits into what a model may see (:meth:`Sample.model_input`,
+:class:`ModelInput`) and what it is scored against (:meth:`Sample.targets`, :class:`Targets`). (One module of
+~530 lines on purpose: the data model's classes validate each other, and every loader, model and plugin
+imports them from this one place.)
 """
 
 from __future__ import annotations
@@ -224,6 +226,9 @@ class Sample:
     drivable_area: list | None = None
     camera: Camera | None = None
     meta: dict = field(default_factory=dict)
+    history_timestamps_us: np.ndarray | None = None
+    ego_acceleration: np.ndarray | None = None
+    command_privileged: bool = False
 
     def __post_init__(self):
         if not isinstance(self.token, str) or not self.token:
@@ -284,16 +289,103 @@ class Sample:
             raise SchemaError("must be a Camera", token=tok, field="camera")
         if not isinstance(self.meta, dict):
             raise SchemaError("must be a dict", token=tok, field="meta")
+        if self.history_timestamps_us is not None:
+            ts = np.asarray(self.history_timestamps_us)
+            if ts.shape != (n_hist,) or ts.dtype.kind not in "iu":
+                raise SchemaError(f"expected {n_hist} integer microsecond timestamps, got {ts.dtype} {ts.shape}",
+                                  token=tok, field="history_timestamps_us")
+            ts = ts.astype(np.int64)
+            ts.setflags(write=False)
+            set_("history_timestamps_us", ts)
+        if self.ego_acceleration is not None:
+            set_("ego_acceleration", _array(self.ego_acceleration, token=tok, name="ego_acceleration", shape=(2,)))
+        set_("command_privileged", bool(self.command_privileged))
 
     @property
     def horizon(self) -> int:
         """T, the number of future trajectory steps."""
         return self.trajectory.shape[0]
 
+    def model_input(self) -> ModelInput:
+        """What a model may see of this sample (:class:`ModelInput`): the past, the present, the task."""
+        history_ts = self.history_timestamps_us
+        if history_ts is None:   # nominal times on the frame grid, oldest first
+            n = len(self.history_frames)
+            history_ts = self.timestamp_us - np.round(1e6 * self.frame_dt_s * np.arange(n - 1, -1, -1)).astype(np.int64)
+        return ModelInput(token=self.token, dataset=self.dataset, scene=self.scene, timestamp_us=self.timestamp_us,
+                          history_frames=self.history_frames, history_valid=self.history_valid,
+                          history_timestamps_us=history_ts, frame_dt_s=self.frame_dt_s, camera=self.camera,
+                          ego_velocity=self.ego_velocity, ego_acceleration=self.ego_acceleration,
+                          history_poses=self.history_poses, command=self.command,
+                          command_privileged=self.command_privileged, instruction=self.instruction,
+                          horizon=self.horizon, trajectory_dt_s=self.trajectory_dt_s)
+
+    def targets(self) -> Targets:
+        """What the sample is scored against (:class:`Targets`): the future, never shown to a model."""
+        return Targets(token=self.token, trajectory=self.trajectory, trajectory_valid=self.trajectory_valid,
+                       trajectory_dt_s=self.trajectory_dt_s, future_frames=self.future_frames, agents=self.agents,
+                       drivable_area=self.drivable_area, meta=self.meta)
+
     def __eq__(self, other):
         if not isinstance(other, Sample):
             return False
         return sample_differences(self, other) == []
+
+
+#: the fields of a Sample that are answers, not inputs (what :class:`ModelInput` refuses to hand over)
+TARGET_FIELDS = ("trajectory", "trajectory_valid", "future_frames", "agents", "drivable_area", "meta")
+
+
+@dataclass(frozen=True, eq=False)
+class ModelInput:
+    """What a model may see of a sample: the past and the present, the camera and the task, never the future.
+
+    The history frames (oldest first, the last is the current frame) with their validity and integer
+    microsecond timestamps, the camera, the ego velocity and (where the dataset has it) acceleration in the
+    current ego frame, the history poses, the route command (``command_privileged`` is True when the loader
+    derived it from the GT future, as UniAD/VAD do), the instruction, and the task: ``horizon`` poses at
+    ``trajectory_dt_s``. Reading a target (``trajectory``, ``future_frames``, ``agents``, ...) raises
+    :class:`AttributeError`: a plugin that needs the ground truth declares ``privileged = True`` and gets the
+    :class:`Sample`, and its runs are marked as such.
+    """
+
+    token: str
+    dataset: str
+    scene: str
+    timestamp_us: int
+    history_frames: tuple
+    history_valid: np.ndarray
+    history_timestamps_us: np.ndarray
+    frame_dt_s: float
+    camera: Camera | None
+    ego_velocity: np.ndarray
+    ego_acceleration: np.ndarray | None
+    history_poses: np.ndarray | None
+    command: str | None
+    command_privileged: bool
+    instruction: str | None
+    horizon: int
+    trajectory_dt_s: float
+
+    def __getattr__(self, name: str):
+        if name in TARGET_FIELDS:
+            raise AttributeError(f"{name!r} is a target, not a model input: models see the past only (a plugin that "
+                                 "needs the ground truth declares privileged = True and is marked as such)")
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Targets:
+    """What a sample is scored against: the GT future trajectory, frames, agents and map (see :class:`Sample`)."""
+
+    token: str
+    trajectory: np.ndarray
+    trajectory_valid: np.ndarray
+    trajectory_dt_s: float
+    future_frames: tuple
+    agents: AgentBoxes | None
+    drivable_area: list | None
+    meta: dict
 
 
 def _frames_equal(a: tuple, b: tuple) -> bool:
@@ -357,7 +449,11 @@ def sample_differences(a: Sample, b: Sample, *, atol: float = 0.0) -> list[str]:
 
 @dataclass(frozen=True, eq=False)
 class Prediction:
-    """What a model returns for one token: a future trajectory and/or a future video."""
+    """What a model returns for one token: a future trajectory and/or a future video.
+
+    ``trajectory`` is ``(T, 3)`` poses (x, y, yaw) or ``(T, 2)`` points (x, y; headings are then derived where
+    a convention needs them) in the anchor's ego frame, at ``dt_s * k``, k = 1..T.
+    """
 
     token: str
     trajectory: np.ndarray | None
@@ -373,9 +469,10 @@ class Prediction:
         if self.trajectory is None and self.video is None:
             raise SchemaError("a prediction needs a trajectory, a video or both", token=tok, field="trajectory")
         if self.trajectory is not None:
-            traj = _array(self.trajectory, token=tok, name="trajectory", shape=(None, 3))
-            if traj.shape[0] == 0:
-                raise SchemaError("needs at least one step", token=tok, field="trajectory")
+            traj = _array(self.trajectory, token=tok, name="trajectory", shape=(None, None))
+            if traj.shape[0] == 0 or traj.shape[1] not in (2, 3):
+                raise SchemaError(f"shape {traj.shape}: expected (T >= 1, 3) poses or (T, 2) points", token=tok,
+                                  field="trajectory")
             object.__setattr__(self, "trajectory", traj)
         object.__setattr__(self, "dt_s", _positive(self.dt_s, token=tok, name="dt_s"))
         if isinstance(self.video, np.ndarray):

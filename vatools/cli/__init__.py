@@ -16,7 +16,7 @@ import sys
 import traceback
 
 #: command modules, in ``--help`` order
-COMMANDS = ("demo", "synth", "evaluate", "score", "validate", "table", "plot", "consistency", "train",
+COMMANDS = ("demo", "synth", "evaluate", "inputs", "score", "validate", "table", "plot", "consistency", "train",
             "pdms_aggregate", "inspect_scene", "weights", "frechet", "stats", "ls")
 
 

@@ -9,10 +9,14 @@ from vatools.errors import ConfigError
 from vatools.metrics import protocols
 
 
-def add_dataset_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", default="synthetic", help="registered loader name (default: synthetic)")
+def add_dataset_args(p: argparse.ArgumentParser, default: str | None = "synthetic") -> None:
+    """``--dataset``, ``--root``, ``--split``, the synthetic world's ``--scenes``/``--seed`` and loader options."""
+    p.add_argument("--dataset", default=default,
+                   help=f"registered loader name (`vatools ls loaders`; default: {default or 'none'})")
     p.add_argument("--root", default=None, help="dataset root directory")
-    p.add_argument("--split", default=None, help="dataset split")
+    p.add_argument("--split", default=None,
+                   help="dataset split; the synthetic benchmark defaults to 'test' (its held-out scenes), "
+                        "'all' takes every scene")
     p.add_argument("--scenes", type=int, default=None, help="synthetic benchmark: number of scenes")
     p.add_argument("--seed", type=int, default=0, help="synthetic world seed / random seed (default 0)")
     p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE",
@@ -33,6 +37,13 @@ def _key_values(items, flag: str) -> dict:
     return out
 
 
+def dataset_split(args) -> str | None:
+    """The split to open: the synthetic benchmark's held-out ``test`` split unless another is named."""
+    if args.dataset == "synthetic":
+        return None if args.split == "all" else (args.split or "test")
+    return args.split
+
+
 def dataset_options(args) -> dict:
     """Loader options from ``--scenes``/``--seed`` (synthetic) and ``--dataset-option KEY=VALUE``."""
     opts = {}
@@ -44,8 +55,8 @@ def dataset_options(args) -> dict:
     return opts
 
 
-def add_scoring_args(p: argparse.ArgumentParser) -> None:
-    """The metric-family selection and options shared by ``evaluate`` and ``score``."""
+def add_family_args(p: argparse.ArgumentParser) -> None:
+    """The metric families to score and their options (``evaluate``, ``score`` and ``validate``)."""
     p.add_argument("--planning", default="vatools", type=lambda v: v.split(",") if "," in v else v,
                    help="planning preset(s), comma-separated, first = headline: "
                         f"{', '.join(protocols.names('planning'))}, or 'all'")
@@ -57,6 +68,11 @@ def add_scoring_args(p: argparse.ArgumentParser) -> None:
                         "`vatools ls metric_families` lists them)")
     p.add_argument("--metric-option", action="append", default=[], metavar="FAMILY.KEY=VALUE",
                    help="an option of a metric family, e.g. video.max_samples=64; repeatable")
+
+
+def add_scoring_args(p: argparse.ArgumentParser) -> None:
+    """The metric-family selection and options shared by ``evaluate`` and ``score``, and where runs go."""
+    add_family_args(p)
     p.add_argument("--vo-backend", default="opencv", choices=("opencv", "dpvo"),
                    help="visual odometry for video-action consistency (predictions with video)")
     p.add_argument("--consistency-samples", type=int, default=None,
@@ -85,7 +101,7 @@ def family_options(args) -> dict:
 
 def scoring_kwargs(args) -> dict:
     """The keyword arguments of :func:`vatools.evaluate` / :func:`vatools.score` from :func:`add_scoring_args`."""
-    return dict(out=args.out, split=args.split, root=args.root, planning=args.planning, pdms=args.pdms,
+    return dict(out=args.out, split=dataset_split(args), root=args.root, planning=args.planning, pdms=args.pdms,
                 metrics=args.metrics, family_options=family_options(args), vo_backend=args.vo_backend,
                 consistency_max_samples=args.consistency_samples, video_max_samples=args.video_samples,
                 device=args.device, executor=args.executor, workers=args.workers, address=args.address,
@@ -109,6 +125,8 @@ def print_summary(result) -> None:
         print(f"skipped {name}: {why}")
     if result.out_dir is not None:
         print(f"run directory: {result.out_dir}")
+    else:
+        print("no run directory written (pass --out DIR to keep the summary, per-sample rows and report)")
 
 
 def read_runs(run_dirs) -> list[tuple[str, dict]]:

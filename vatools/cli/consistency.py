@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ._common import add_dataset_args, dataset_options
+from ._common import add_dataset_args, dataset_options, dataset_split
 
 
 def add_parser(sub) -> None:
@@ -32,7 +32,7 @@ def run(args) -> int:
     from vatools.io import read_predictions
     from vatools.runner import resolve_dataset
 
-    loader = resolve_dataset(args.dataset, split=args.split, root=args.root, **dataset_options(args))
+    loader = resolve_dataset(args.dataset, split=dataset_split(args), root=args.root, **dataset_options(args))
     preds = read_predictions(args.trajectories) if args.trajectories else None
     rows, skipped = consistency_table_rows(
         loader, model_predictions=preds, model_label=args.label, gt_video_dir=args.gt_video,

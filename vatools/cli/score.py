@@ -10,6 +10,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("score", help="score a predictions file (Parquet or JSON-lines)")
     p.add_argument("predictions", help="the predictions file (see `vatools validate`)")
     p.add_argument("--allow-missing", action="store_true", help="score the predicted tokens, report the others")
+    p.add_argument("--label", default=None, help="the run's row label in tables (default: the file name)")
     add_scoring_args(p)
     add_dataset_args(p)
     p.set_defaults(func=run)
@@ -19,6 +20,7 @@ def run(args) -> int:
     """Run the subcommand with the parsed ``args``; returns the exit code."""
     from vatools.runner import score
 
-    result = score(args.predictions, args.dataset, allow_missing=args.allow_missing, **scoring_kwargs(args))
+    result = score(args.predictions, args.dataset, allow_missing=args.allow_missing, label=args.label,
+                   **scoring_kwargs(args))
     print_summary(result)
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_dataset_args, dataset_options
+from ._common import add_dataset_args, dataset_options, dataset_split
 
 
 def add_parser(sub) -> None:
@@ -31,10 +31,10 @@ def run(args) -> int:
     rank, world = init_from_env()
     fvd = args.protocol.startswith("fvd")
     extractor = (i3d_tfhub if fvd else fid_inception)(protocol=args.protocol, device=args.device)
-    loader = resolve_dataset(args.dataset, split=args.split, root=args.root, **dataset_options(args))
+    loader = resolve_dataset(args.dataset, split=dataset_split(args), root=args.root, **dataset_options(args))
     frames = extractor.frames if fvd else args.frames
     result = dataset_statistics(loader, extractor, kind="clips" if fvd else "frames", frames=frames,
-                                metadata={"dataset": loader.name, "split": args.split}, rank=rank, world=world)
+                                metadata={"dataset": loader.name, "split": dataset_split(args)}, rank=rank, world=world)
     if rank != 0:
         return 0
     result.stats.save(args.out)

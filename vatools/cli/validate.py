@@ -1,40 +1,39 @@
-"""``vatools validate``: check a predictions file, one line per problem."""
+"""``vatools validate``: check a predictions file as ``vatools score`` will, one line per problem."""
 
 from __future__ import annotations
 
-from ._common import dataset_options
+from ._common import add_dataset_args, add_family_args, dataset_options, dataset_split, family_options
 
 
 def add_parser(sub) -> None:
     """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
-    p = sub.add_parser("validate", help="check a predictions file; one line per problem")
-    p.add_argument("file", help="the predictions file")
-    p.add_argument("--tokens", default=None, help="text file with the expected tokens, one per line")
-    p.add_argument("--dataset", default=None, help="take the expected tokens from this dataset")
-    p.add_argument("--root", default=None, help="dataset root directory")
-    p.add_argument("--split", default=None, help="dataset split")
-    p.add_argument("--scenes", type=int, default=None, help="synthetic benchmark: number of scenes")
-    p.add_argument("--seed", type=int, default=0, help="synthetic world seed")
-    p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE", help="a loader option")
+    p = sub.add_parser("validate", help="check a predictions file as score will; one line per problem",
+                       epilog="example: vatools validate preds.jsonl --dataset synthetic --split test")
+    p.add_argument("file", help="the predictions file (Parquet or JSON-lines)")
+    p.add_argument("--tokens", default=None, help="text file with the expected tokens, one per line (file checks "
+                                                  "only; --dataset also checks what each metric needs)")
+    add_dataset_args(p, default=None)
+    add_family_args(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    """Run the subcommand with the parsed ``args``; returns the exit code."""
-    from vatools.io import read_token_list, validate_predictions
+    """Run the subcommand with the parsed ``args``; returns the exit code (1 when there are problems)."""
+    from vatools.io import read_token_list
+    from vatools.runner import choose_families, resolve_dataset
+    from vatools.validation import validate
 
-    expected = None
+    loader, families, expected = None, (), None
     if args.tokens:
         expected = read_token_list(args.tokens)
-    elif args.dataset:
-        from vatools.runner import resolve_dataset
-
-        expected = resolve_dataset(args.dataset, split=args.split, root=args.root, **dataset_options(args)).tokens()
-    report = validate_predictions(args.file, expected)
+    if args.dataset:
+        loader = resolve_dataset(args.dataset, split=dataset_split(args), root=args.root, **dataset_options(args))
+        families, _ = choose_families(args.metrics, family_options(args), planning=args.planning, pdms=args.pdms)
+    report = validate(args.file, loader=loader, families=families, expected_tokens=expected)
     for line in report.lines():
         print(line)
     if report.ok:
-        extra = f" for {len(expected)} expected tokens" if expected is not None else ""
+        extra = f" for {len(report.predictions)} expected tokens" if loader is not None or expected else ""
         print(f"{args.file}: OK, {report.num_rows} predictions{extra}")
         return 0
     print(f"{args.file}: {len(report.problems)} problem(s)"

@@ -153,6 +153,13 @@ class MetricFamily(ABC):
                 return "the model returned no video (use --mode joint or --mode video)"
         return list(samples)
 
+    def check(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> list:
+        """Problems (:class:`vatools.io.Problem`) that would stop :meth:`shard` on these selected samples.
+
+        ``vatools validate`` and ``vatools score`` both run this, so a file one accepts the other scores.
+        """
+        return []
+
     @abstractmethod
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
         """The state of one part of the selected samples (picklable; runs on an executor worker)."""
@@ -166,6 +173,23 @@ class MetricFamily(ABC):
         if self.options is None:
             return {}
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self.options).items()}
+
+
+def video_file_problems(prediction) -> list:
+    """Problems of a prediction's video files (a file or folder that does not exist)."""
+    import os
+
+    from vatools.io import Problem
+
+    video = prediction.video
+    if isinstance(video, (str, os.PathLike)) and not os.path.exists(video):
+        return [Problem(f"video not found: {video}", token=prediction.token, column="video_path")]
+    if isinstance(video, tuple):
+        missing = [f for f in video if isinstance(f, (str, os.PathLike)) and not os.path.exists(f)]
+        if missing:
+            return [Problem(f"{len(missing)} video frame file(s) not found, e.g. {missing[0]}",
+                            token=prediction.token, column="video_frames")]
+    return []
 
 
 def metric_info(accumulator: Any, key: str) -> tuple[str | None, bool]:

@@ -19,7 +19,7 @@ from vatools.metrics import protocols
 from vatools.results import metric_entry
 from vatools.schema import load_frame
 
-from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayout, metric_info
+from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayout, metric_info, video_file_problems
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,10 @@ class ConsistencyFamily(MetricFamily):
         if not todo:
             return "the model returned no video with a trajectory (use --mode joint)"
         return evenly_spaced(todo, self.options.max_samples)
+
+    def check(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> list:
+        """Every predicted video file exists."""
+        return [p for s in samples for p in video_file_problems(predictions[s.token])]
 
     def backend(self):
         """The visual-odometry backend of the options."""
@@ -164,7 +168,7 @@ def consistency_table_rows(loader, *, model_predictions: Mapping | None = None, 
 
     from vatools.baselines import GroundTruthModel
 
-    samples = [s for s in loader if s.trajectory_valid.all()]
+    samples = list(loader)   # the family's own selection decides, as in a run (no extra filter here)
     gt = {p.token: p for p in GroundTruthModel().predict(samples, mode="joint")}
     if gt_video_dir is not None:
         gt = {t: replace(p, video=_video_in(gt_video_dir, t)) for t, p in gt.items()}

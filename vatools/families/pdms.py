@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from vatools.errors import PredictionsFileError
+from vatools.io import Problem
 from vatools.loaders.base import SupportsPDMScenes
 from vatools.metrics import pdms, protocols
 from vatools.metrics.pdms.navsim_csv import navsim_csv
@@ -27,6 +28,18 @@ NAVSIM_COLUMNS = (Column("pdms/no_at_fault_collisions", "NC", 100, 1),
 CSV_PATH = "tables/pdms_navsim.csv"
 #: scenes simulated per batch (the simulation is vectorised over a batch)
 CHUNK = 256
+
+
+def plan_problems(token: str, prediction) -> list[Problem]:
+    """Why ``prediction`` is not a NAVSIM plan: 8 (x, y, yaw) poses at 0.5 s (empty when it is one)."""
+    t, hint = prediction.trajectory, " (score with --pdms none to skip PDMS)"
+    if abs(prediction.dt_s - pdms.AGENT_FRAME_DT_S) > 1e-9 or len(t) < 8:
+        return [Problem(f"PDMS needs 8 poses at 0.5 s, got {len(t)} at {prediction.dt_s} s{hint}", token=token,
+                        column="trajectory")]
+    if t.shape[1] != 3:
+        return [Problem(f"PDMS needs headings: (x, y, yaw) poses, got (x, y) points{hint}", token=token,
+                        column="trajectory")]
+    return []
 
 
 @dataclass(frozen=True)
@@ -54,6 +67,11 @@ class PdmsFamily(MetricFamily):
                     "objects)")
         return super().select(context, samples, predictions)
 
+    def check(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> list:
+        """Plans of the samples that have a PDMS scene must be 8 (x, y, yaw) poses at 0.5 s."""
+        return [p for s in samples if context.loader.pdm_scene(s.token) is not None
+                for p in plan_problems(s.token, predictions[s.token])]
+
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
         """Per-scene PDMS of ``samples`` that have a scene; the others are counted as not eligible."""
         scenes, plans, not_eligible = [], [], []
@@ -63,9 +81,9 @@ class PdmsFamily(MetricFamily):
                 not_eligible.append(s.token)
                 continue
             p = predictions[s.token]
-            if abs(p.dt_s - pdms.AGENT_FRAME_DT_S) > 1e-9 or len(p.trajectory) < 8:
-                raise PredictionsFileError(f"PDMS needs 8 poses at 0.5 s, got {len(p.trajectory)} at {p.dt_s} s",
-                                           token=s.token, column="trajectory")
+            problems = plan_problems(s.token, p)
+            if problems:
+                raise PredictionsFileError(problems[0].message, token=s.token, column="trajectory")
             scenes.append(pdms.PDMScene.coerce(record))
             plans.append(p.trajectory[:8])
         results = []

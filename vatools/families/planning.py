@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vatools.errors import PredictionsFileError
+from vatools.io import Problem
 from vatools.loaders.base import DeclaresEgoBox
 from vatools.metrics import protocols
 from vatools.metrics.planning import OpenLoopAccumulator, PlanningConventions
@@ -52,25 +53,44 @@ def planning_conventions(preset: str, loader=None) -> PlanningConventions:
     return conv
 
 
-def stack_predictions(samples: Sequence, predictions: Mapping, horizon: int):
-    """Ego-frame arrays for the metrics: pred/gt ``(N, T, 3)`` and validity ``(N, T)``."""
+def prediction_problems(sample, prediction, conv: PlanningConventions) -> list[Problem]:
+    """Why ``prediction`` cannot be scored against ``sample`` under ``conv`` (empty when it can)."""
+    p, T = prediction, conv.num_steps
+    if p.trajectory is None:
+        return [Problem("no trajectory", token=sample.token, column="trajectory")]
+    out = []
+    if abs(p.dt_s - sample.trajectory_dt_s) > 1e-9:
+        out.append(Problem(f"dt_s {p.dt_s} differs from the dataset's {sample.trajectory_dt_s}", token=sample.token,
+                           column="dt_s"))
+    if len(p.trajectory) < T or sample.horizon < T:
+        out.append(Problem(f"{min(len(p.trajectory), sample.horizon)} steps, protocol {conv.name!r} scores {T} "
+                           f"(to {max(conv.horizons_s):g} s)", token=sample.token, column="trajectory"))
+    return out
+
+
+def stack_predictions(samples: Sequence, predictions: Mapping, conv: PlanningConventions):
+    """Ego-frame arrays for the metrics: pred/gt ``(N, T, 3)``, validity ``(N, T)``, and whether all have yaw.
+
+    A (x, y)-only prediction has NaN yaw; the flag is False when any prediction is one.
+    """
+    horizon = conv.num_steps
     pred = np.zeros((len(samples), horizon, 3))
     gt = np.zeros((len(samples), horizon, 3))
     valid = np.zeros((len(samples), horizon), bool)
+    with_yaw = True
     for i, s in enumerate(samples):
         p = predictions[s.token]
-        if p.trajectory is None:
-            raise PredictionsFileError("no trajectory", token=s.token, column="trajectory")
-        if abs(p.dt_s - s.trajectory_dt_s) > 1e-9:
-            raise PredictionsFileError(f"dt_s {p.dt_s} differs from the dataset's {s.trajectory_dt_s}",
-                                       token=s.token, column="dt_s")
-        if len(p.trajectory) < horizon or s.horizon < horizon:
-            raise PredictionsFileError(f"{min(len(p.trajectory), s.horizon)} steps, the protocol scores {horizon}",
-                                       token=s.token, column="trajectory")
-        pred[i] = p.trajectory[:horizon]
+        problems = prediction_problems(s, p, conv)
+        if problems:
+            raise PredictionsFileError(problems[0].message, token=s.token, column=problems[0].column)
+        traj = p.trajectory[:horizon]
+        pred[i, :, :traj.shape[1]] = traj
+        if traj.shape[1] == 2:
+            pred[i, :, 2] = np.nan
+            with_yaw = False
         gt[i] = s.trajectory[:horizon]
         valid[i] = s.trajectory_valid[:horizon]
-    return pred, gt, valid
+    return pred, gt, valid, with_yaw
 
 
 def agents_arrays(samples: Sequence, horizon: int) -> dict:
@@ -108,27 +128,42 @@ class PlanningFamily(MetricFamily):
     name = "planning"
     requires = frozenset({"trajectory"})
     Options = PlanningOptions
-    layouts = (TableLayout("planning", "Open-loop planning: L2 (m) and collision rate (%)", PLANNING_COLUMNS),)
+    layouts = (TableLayout("planning", "Open-loop planning: L2 (m) and collision rate (%)", PLANNING_COLUMNS),
+               TableLayout("conventions", "One model under every planning convention it was scored with: L2 (m) "
+                           "and collision rate (%)", PLANNING_COLUMNS, style="conventions"))
 
     def prepare(self, context: ScoringContext) -> None:
         """Resolve the presets, the ``vatools`` one with the dataset's ego box."""
         self.conventions = [planning_conventions(n, context.loader) for n in self.options.presets]
 
+    def check(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> list:
+        """Step length and step count of every prediction against the dataset and each preset."""
+        seen, out = set(), []
+        for s in samples:
+            for c in self.conventions:
+                for problem in prediction_problems(s, predictions[s.token], c):
+                    if (problem.token, problem.column) not in seen:
+                        seen.add((problem.token, problem.column))
+                        out.append(problem)
+        return out
+
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
         """Every preset's accumulator state and the per-token rows of ``samples``."""
-        conv = self.conventions[0]
-        T = conv.num_steps
-        pred, gt, valid = stack_predictions(samples, predictions, T)
-        agents = agents_arrays(samples, T)
+        longest = max(self.conventions, key=lambda c: c.num_steps)   # arrays long enough for every preset
+        pred, gt, valid, with_yaw = stack_predictions(samples, predictions, longest)
+        agents = agents_arrays(samples, longest.num_steps)
         states, per = [], None
         for c in self.conventions:
             acc = OpenLoopAccumulator(c)
-            p = acc.update(pred[..., :2], gt[..., :2], valid, agents, pred_yaw=pred[..., 2], gt_yaw=gt[..., 2])
+            # (x, y)-only predictions: headings from the waypoints, as the conventions derive them
+            p = acc.update(pred[..., :2], gt[..., :2], valid, agents, pred_yaw=pred[..., 2] if with_yaw else None,
+                           gt_yaw=gt[..., 2])
             per = p if per is None else per
             states.append(acc.state_dict())
-        rows = {}
+        conv, rows = self.conventions[0], {}
+        T = conv.num_steps   # the rows show the headline preset
         for i, s in enumerate(samples):
-            row = {"command": s.command, "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i].sum()),
+            row = {"command": s.command, "scenario": s.meta.get("scenario"), "valid_steps": int(valid[i, :T].sum()),
                    "used": bool(per["used"][i])}
             for k in range(T):
                 t = f"{(k + 1) * conv.dt_s:g}s"

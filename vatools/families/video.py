@@ -23,7 +23,7 @@ from vatools.metrics.frechet import GaussianStats, frechet_distance, kid
 from vatools.results import metric_entry
 from vatools.schema import load_frame
 
-from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayout, metric_info
+from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayout, metric_info, video_file_problems
 from .consistency import evenly_spaced
 
 
@@ -69,6 +69,10 @@ class VideoFamily(MetricFamily):
         if not todo:
             return f"no video predictions with {n} GT future frames"
         return evenly_spaced(todo, self.options.max_samples)
+
+    def check(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> list:
+        """Every predicted video file exists."""
+        return [p for s in samples for p in video_file_problems(predictions[s.token])]
 
     def _extractors(self):
         from vatools import registry
@@ -117,13 +121,15 @@ class VideoFamily(MetricFamily):
             bad = [item for state in states for item in state["skipped_samples"][metric]]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # n <= d is reported in the record instead
-                value = frechet_distance(real, fake) if min(real.n, fake.n) >= 2 else None
+                raw = frechet_distance(real, fake, clip=False) if min(real.n, fake.n) >= 2 else None
+            value = None if raw is None else max(raw, 0.0)
+            extra = {"raw_value": raw} if raw is not None and raw < 0 else {}   # round-off below 0, clipped
             unit, hib = metric_info(real, metric)
             identity = {k: real.protocol[k] for k in ("name", "version")}
             protocol_records[metric] = {**identity, "weights_sha256": real.protocol.get("weights_sha256")}
             metrics[metric] = metric_entry(value, unit=unit, higher_is_better=hib, n=real.n, protocol=identity,
                                            weights_sha256=real.protocol.get("weights_sha256"),
-                                           rank_deficient=real.n <= real.dim, skipped_samples=len(bad))
+                                           rank_deficient=real.n <= real.dim, skipped_samples=len(bad), **extra)
             if metric == "fid":
                 metrics["kid"] = self._kid(real, fake, identity)
                 if metrics["kid"]["value"] is None:

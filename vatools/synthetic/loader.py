@@ -33,6 +33,7 @@ class SyntheticLoader(FolderLoader):
 
     def __init__(self, scenes: int = 64, seed: int = 0, split: str | None = None, root=None, fps: int = 2,
                  image_format: str = "jpg", on_error: str = "raise", verify: str = "header"):
+        split = None if split == "all" else split
         if split is not None and split not in SPLITS:
             raise ConfigError(f"unknown split {split!r} of the synthetic benchmark; expected one of {SPLITS}")
         self.num_scenes = int(scenes)
