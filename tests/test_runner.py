@@ -81,7 +81,8 @@ def test_refuses_to_overwrite_a_finished_run(tmp_path, capsys):
     evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
     with pytest.raises(RunDirectoryError):
         evaluate("ground_truth", "synthetic", dataset_options=OPTS, out=tmp_path / "run")
-    args = ["evaluate", "--model", "ground_truth", "--scenes", "5", "--seed", "1", "--split", "all", "--out", str(tmp_path / "run")]
+    args = ["evaluate", "--model", "ground_truth", "--scenes", "5", "--seed", "1", "--split", "all",
+            "--out", str(tmp_path / "run")]
     assert main(args) == 2 and "already there" in capsys.readouterr().err
     assert main(args + ["--overwrite"]) == 0
 
