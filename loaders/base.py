@@ -19,7 +19,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from vatools.errors import ConfigError, DatasetError
+from vatools.errors import ConfigError, DatasetError, SchemaError, VatoolsError
 from vatools.schema import ModelInput, Sample, Targets
 
 ON_ERROR = ("raise", "skip")
@@ -105,11 +105,26 @@ class SampleIndex(ABC):
         return self.get(token).targets()
 
     def get(self, token: str) -> Sample:
-        """The sample of ``token``."""
+        """The sample of ``token``.
+
+        A malformed record (a missing field, a wrong shape, a value the data model refuses) is a
+        :class:`DatasetError` naming the token, never a traceback.
+        """
         if token not in self._token_set():
             raise DatasetError(f"unknown token in {self.name} (split {getattr(self, 'split', None)!r})",
                                token=token)
-        return self._load(token)
+        try:
+            return self._load(token)
+        except DatasetError as exc:
+            if exc.token is None:
+                raise DatasetError(exc.reason, path=exc.path, token=token, field=exc.field) from exc
+            raise
+        except SchemaError as exc:
+            raise DatasetError(f"invalid sample: {exc.reason}", token=token, field=exc.field) from exc
+        except VatoolsError:
+            raise
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            raise DatasetError(f"malformed record ({type(exc).__name__}: {exc})", token=token) from exc
 
     def _token_set(self) -> set[str]:
         if getattr(self, "_token_set_cache", None) is None:

@@ -36,7 +36,8 @@ from vatools.errors import ConfigError, DatasetError
 from vatools.frames import global_to_ego_poses
 from vatools.schema import AgentBoxes, Camera, Sample
 
-from .base import ON_ERROR, SampleIndex
+from .base import ON_ERROR, LoadFailure, SampleIndex
+from .common import numbers
 
 FLIP_Y = np.diag([1.0, -1.0, 1.0, 1.0])
 CV_TO_UE = np.array([[0.0, 0, 1, 0], [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
@@ -94,14 +95,22 @@ class Bench2DriveLoader(SampleIndex):
 
     @cached_property
     def _index(self) -> dict[str, tuple[str, int]]:
+        """Anchors with a full history and a next frame.
+
+        An anchor that lacks one only because an annotation file inside the clip is missing is recorded in
+        ``failures`` (the clip's first and last frames are not failures).
+        """
         index = {}
         for clip, frames in self._frames.items():
             have = set(frames)
-            for f in frames:
-                if (f - frames[0]) % self.anchor_stride:
-                    continue
-                if all(f - STEP * j in have for j in range(1, HISTORY)) and f + STEP in have:
+            for f in range(frames[0], frames[-1] + 1, self.anchor_stride):
+                needed = [f - STEP * j for j in range(0, HISTORY)] + [f + STEP]
+                if all(g in have for g in needed):
                     index[f"{clip}/{f:05d}"] = (clip, f)
+                elif f - STEP * (HISTORY - 1) >= frames[0] and f + STEP <= frames[-1]:
+                    gone = next(g for g in needed if g not in have)   # the anchor's own file, or one it needs
+                    self.failures.append(LoadFailure(f"{clip}/{f:05d}", str(self._anno_path(clip, gone)),
+                                                     "annotation file missing inside the clip"))
         return index
 
     def _all_tokens(self) -> list[str]:
@@ -193,12 +202,18 @@ class Bench2DriveLoader(SampleIndex):
                 for b in self._anno(clip, g).get("bounding_boxes", [])[1:]:
                     if b.get("class") not in AGENT_CLASSES:
                         continue
-                    cx, cy = b["center"][0], -b["center"][1]
+                    where = dict(token=token, path=self._anno_path(clip, g), table="bounding_box")
+                    center = numbers(b, "center", 3, **where)
+                    extent = numbers(b, "extent", 3, **where)
+                    cx, cy = center[0], -center[1]
                     if b.get("world2vehicle") is not None:
                         yaw = _pose_from_matrix(np.linalg.inv(np.asarray(b["world2vehicle"], float)))[2]
                     else:
                         yaw = -math.radians(b["rotation"][-1])
-                    rows.append((str(b["id"]), b["class"], cx, cy, yaw, 2 * b["extent"][0], 2 * b["extent"][1]))
+                    if not (extent[0] > 0 and extent[1] > 0):
+                        raise DatasetError(f"box {b.get('id')!r} has a non-positive extent {extent.tolist()}",
+                                           path=str(self._anno_path(clip, g)), token=token, field="extent")
+                    rows.append((str(b["id"]), b["class"], cx, cy, yaw, 2 * extent[0], 2 * extent[1]))
             per.append(rows)
         ids = sorted({r[0] for rows in per for r in rows})
         if not ids:

@@ -16,9 +16,35 @@ import pickle
 
 import numpy as np
 
+from vatools.errors import DatasetError
 from vatools.frames import yaw_from_quaternion
 
 yaw_zyx = yaw_from_quaternion
+
+
+def numbers(record, key: str, length: int, *, token: str | None, path=None, table: str = "record") -> np.ndarray:
+    """``record[key]`` as ``length`` finite floats, or a :class:`DatasetError` naming the file, token and field."""
+    where = dict(token=token, path=None if path is None else str(path), field=f"{table}.{key}")
+    if not isinstance(record, dict) or key not in record or record[key] is None:
+        raise DatasetError(f"the {table} has no {key!r}", **where)
+    try:
+        value = np.asarray(record[key], dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{key!r} is not a list of numbers: {record[key]!r}"[:200], **where) from None
+    if value.shape != (length,):
+        raise DatasetError(f"{key!r} has {value.size} values, expected {length}", **where)
+    if not np.isfinite(value).all():
+        raise DatasetError(f"{key!r} holds a non-finite value: {value.tolist()}", **where)
+    return value
+
+
+def quaternion(record, key: str, *, token: str | None, path=None, table: str = "record") -> np.ndarray:
+    """``record[key]`` as a finite, non-zero ``(w, x, y, z)`` quaternion (a :class:`DatasetError` otherwise)."""
+    q = numbers(record, key, 4, token=token, path=path, table=table)
+    if np.linalg.norm(q) < 1e-9:
+        raise DatasetError(f"{key!r} is a zero quaternion", token=token, path=None if path is None else str(path),
+                           field=f"{table}.{key}")
+    return q
 
 
 def yaw_pyquaternion(q) -> np.ndarray:

@@ -147,6 +147,13 @@ def check_frame_file(path: str, verify: str) -> str | None:
     if verify == "decode":
         import cv2
 
+        # a truncated JPEG or PNG still decodes (the rest is grey), so its end marker is checked too
+        with open(path, "rb") as f:
+            f.seek(max(0, os.path.getsize(path) - 64))
+            tail = f.read().rstrip(b"\x00")
+        ending = {b"\xff\xd8\xff": b"\xff\xd9", b"\x89PNG\r\n\x1a\n": b"IEND\xaeB`\x82"}.get(magic)
+        if ending is not None and not tail.endswith(ending):
+            return "frame file is truncated (no end-of-image marker)"
         if cv2.imread(path, cv2.IMREAD_UNCHANGED) is None:
             return "frame file cannot be decoded"
     return None
@@ -186,6 +193,14 @@ class FolderLoader(SampleIndex):
         self.name = self.manifest.get("name", "folder")
         #: the ego box (length_m, width_m, offset_m of its centre ahead of the trajectory point), if declared
         self.ego_box = self.manifest.get("ego")
+        if self.ego_box is not None:
+            box = self.ego_box
+            bad = [k for k in ("length_m", "width_m", "offset_m") if not isinstance(box, dict)
+                   or isinstance(box.get(k), bool) or not isinstance(box.get(k), (int, float))
+                   or not np.isfinite(box[k])]
+            if bad or box["length_m"] <= 0 or box["width_m"] <= 0:
+                raise DatasetError(f"the ego box must have positive length_m and width_m and a finite offset_m, "
+                                   f"got {box!r}", path=str(manifest), field="ego")
         self.splits = tuple(self.manifest.get("splits", ()))
         if split is not None and split not in self.splits:
             raise ConfigError(f"unknown split {split!r} of {self.root}; the dataset has {self.splits}")

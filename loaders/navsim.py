@@ -40,7 +40,7 @@ from vatools.frames import compose, global_to_ego_poses
 from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, SampleIndex
-from .common import load_pickle, on_grid, transform, yaw_pyquaternion
+from .common import load_pickle, numbers, on_grid, quaternion, transform, yaw_pyquaternion
 
 FRAME_DT_S = 0.5
 CAMERA = "CAM_F0"
@@ -147,8 +147,8 @@ class NavsimLoader(SampleIndex):
         return frame[key]
 
     def _pose(self, frame: dict, token: str, path: str) -> np.ndarray:
-        t = np.asarray(self._get(frame, "ego2global_translation", token, path), float)
-        q = np.asarray(self._get(frame, "ego2global_rotation", token, path), float)
+        t = numbers(frame, "ego2global_translation", 3, token=token, path=path, table="frame")
+        q = quaternion(frame, "ego2global_rotation", token=token, path=path, table="frame")
         return np.array([t[0], t[1], float(yaw_pyquaternion(q))])
 
     def _load(self, token: str) -> Sample:

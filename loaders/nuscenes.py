@@ -43,8 +43,8 @@ from vatools.errors import ConfigError, DatasetError
 from vatools.frames import global_to_ego_poses, rotate_points
 from vatools.schema import AgentBoxes, Camera, Sample
 
-from .base import ON_ERROR, SampleIndex
-from .common import command_from_future, on_grid, transform, yaw_zyx
+from .base import ON_ERROR, LoadFailure, SampleIndex
+from .common import command_from_future, numbers, on_grid, quaternion, transform, yaw_zyx
 
 TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
           "sample_annotation", "sample_data", "scene", "sensor", "visibility")
@@ -76,6 +76,18 @@ def _split_table() -> dict[str, set[str]]:
 
 #: the devkit's scene-name splits (``nuscenes/utils/splits.py``)
 SPLITS = ("train", "val", "test", "mini_train", "mini_val")
+
+
+class _PoseCache(dict):
+    """Keyframe poses read on first access: a bad ego-pose record fails its own samples, not the loader."""
+
+    def __init__(self, loader):
+        super().__init__()
+        self._loader = loader
+
+    def __missing__(self, tok: str):
+        value = self[tok] = self._loader._flat_pose(tok)
+        return value
 
 
 class NuScenesLoader(SampleIndex):
@@ -197,6 +209,13 @@ class NuScenesLoader(SampleIndex):
             for i, tok in enumerate(chain):
                 self._pos[tok] = (scene["token"], i)
             tokens += chain
+            reached = set(chain)
+            for s in members:   # cut off by a dangling link: accounted for, never dropped silently
+                if s["token"] not in reached:
+                    self.failures.append(LoadFailure(
+                        s["token"], str(self.root / self.version / "sample.json"),
+                        "not reachable along the scene's keyframe links (a 'next' link before it points to a "
+                        "missing sample)"))
         self._tokens = tokens
 
     def _all_tokens(self) -> list[str]:
@@ -216,15 +235,20 @@ class NuScenesLoader(SampleIndex):
                            field="sample_data")
 
     @cached_property
-    def _flat_poses(self) -> dict[str, tuple[np.ndarray, int]]:
-        """(x, y, yaw) and integer µs timestamp of every indexed keyframe."""
-        out = {}
-        for tok in self._tokens:
-            pose = self._pose_record(tok)
-            q = pose["rotation"]
-            out[tok] = (np.array([pose["translation"][0], pose["translation"][1], float(yaw_zyx(q))]),
-                        int(round(self.tables["sample"][tok]["timestamp"])))
-        return out
+    def _flat_poses(self) -> _PoseCache:
+        """(x, y, yaw) and integer µs timestamp of an indexed keyframe, read when first asked for."""
+        return _PoseCache(self)
+
+    def _flat_pose(self, tok: str) -> tuple[np.ndarray, int]:
+        pose = self._pose_record(tok)
+        path = self.root / self.version / "ego_pose.json"
+        t = numbers(pose, "translation", 3, token=tok, path=path, table="ego_pose")
+        q = quaternion(pose, "rotation", token=tok, path=path, table="ego_pose")
+        stamp = self.tables["sample"][tok].get("timestamp")
+        if not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
+            raise DatasetError(f"sample timestamp {stamp!r} is not a number", token=tok, field="sample.timestamp",
+                               path=str(self.root / self.version / "sample.json"))
+        return np.array([t[0], t[1], float(yaw_zyx(q))]), int(round(stamp))
 
     def _camera(self, token: str) -> tuple[Camera, dict]:
         sd = self._keyframe_data.get(token, {}).get(CAMERA)
@@ -322,12 +346,15 @@ class NuScenesLoader(SampleIndex):
         for k, anns in enumerate(per_step):
             for a in anns:
                 j = col[a["instance_token"]]
-                w, length = float(a["size"][0]), float(a["size"][1])
-                if not (w > 0 and length > 0 and all(math.isfinite(v) for v in a["translation"][:2])):
-                    raise DatasetError("annotation with a non-positive size or a non-finite position",
-                                       token=a["token"], field="sample_annotation.size")
-                pose = global_to_ego_poses(np.array([a["translation"][0], a["translation"][1],
-                                                     float(yaw_zyx(a["rotation"]))]), ego)
+                path = self.root / self.version / "sample_annotation.json"
+                size_whl = numbers(a, "size", 3, token=token, path=path, table="sample_annotation")
+                xyz = numbers(a, "translation", 3, token=token, path=path, table="sample_annotation")
+                w, length = float(size_whl[0]), float(size_whl[1])
+                if not (w > 0 and length > 0):
+                    raise DatasetError(f"annotation {a.get('token')!r} has a non-positive size {size_whl.tolist()}",
+                                       token=token, path=str(path), field="sample_annotation.size")
+                q = quaternion(a, "rotation", token=token, path=path, table="sample_annotation")
+                pose = global_to_ego_poses(np.array([xyz[0], xyz[1], float(yaw_zyx(q))]), ego)
                 centers[k, j], yaw[k, j], size[k, j], ok[k, j] = pose[:2], pose[2], (length, w), True
         return AgentBoxes(centers=centers, size=size, yaw=yaw, valid=ok,
                           category=np.array([self._category_of_instance.get(i, "unknown") for i in instances],

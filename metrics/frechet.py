@@ -174,8 +174,13 @@ class GaussianStats:
             missing = {"n", "mean", "m2"} - set(z.files)
             if missing:
                 raise MetricError(f"{path}: not a vatools statistics file (missing {sorted(missing)})")
-            out = cls(int(z["mean"].shape[0]))
-            out.n, out.mean, out.m2 = int(z["n"]), z["mean"].astype(np.float64), z["m2"].astype(np.float64)
+            mean, m2 = z["mean"], z["m2"]
+            if mean.ndim != 1 or m2.shape != (mean.size, mean.size) or z["n"].shape != ():
+                raise MetricError(f"{path}: inconsistent statistics (mean {mean.shape}, m2 {m2.shape})")
+            if not (np.isfinite(mean).all() and np.isfinite(m2).all()) or int(z["n"]) < 0:
+                raise MetricError(f"{path}: the statistics hold non-finite values or a negative count")
+            out = cls(int(mean.shape[0]))
+            out.n, out.mean, out.m2 = int(z["n"]), mean.astype(np.float64), m2.astype(np.float64)
             if "protocol" in z.files:
                 out.protocol = json.loads(z["protocol"].tobytes().decode())
         return out
@@ -217,6 +222,9 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True
     s1, s2 = np.asarray(sigma1, np.float64), np.asarray(sigma2, np.float64)
     if mu1.shape != mu2.shape or s1.shape != s2.shape or s1.shape != (mu1.size, mu1.size):
         raise MetricError(f"shape mismatch: mu {mu1.shape}/{mu2.shape}, sigma {s1.shape}/{s2.shape}")
+    for name, value in (("mu1", mu1), ("sigma1", s1), ("mu2", mu2), ("sigma2", s2)):
+        if not np.isfinite(value).all():
+            raise MetricError(f"{name} holds non-finite values: statistics of broken features")
     root1 = _sqrt_psd(s1)
     inner = root1 @ s2 @ root1
     eig = np.linalg.eigvalsh((inner + inner.T) / 2)

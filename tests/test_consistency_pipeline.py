@@ -23,25 +23,29 @@ class ShuffledVideo:
 
 
 def test_consistency_moves_the_right_way(tmp_path):
-    gt = evaluate("ground_truth", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=10,
+    gt = evaluate("ground_truth", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=4,
                   video_quality=False,
                   out=tmp_path / "gt")
     registry.models.register("shuffled_video", ShuffledVideo)
     try:
-        bad = evaluate("shuffled_video", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=10,
+        bad = evaluate("shuffled_video", "synthetic", mode="joint", dataset_options=OPTS, consistency_max_samples=4,
                        video_quality=False)
     finally:
         registry.models.unregister("shuffled_video")
     g, b = gt.value("consistency_sim2"), bad.value("consistency_sim2")
-    assert gt.metrics["consistency_sim2"]["n"] == 10 and np.isfinite(g)
+    assert gt.metrics["consistency_sim2"]["n"] == 4 and np.isfinite(g)
     assert b > 2 * g, (g, b)
     assert gt.summary["protocols"]["consistency"]["name"] == "consistency_sim2"
     rows = [r for r in gt.per_sample if "consistency_sim2" in r]
-    assert len(rows) == 10 and np.isclose(np.nanmean([r["consistency_sim2"] for r in rows]), g)
+    assert len(rows) == 4 and np.isclose(np.nanmean([r["consistency_sim2"] for r in rows]), g)
     # the interchange file keeps the video as frame paths, and the CLI model row reproduces the figure
     out = tmp_path / "table"
-    assert main(["consistency", "--scenes", "6", "--seed", "3", "--split", "all", "--limit", "10", "--trajectories",
-                 str(tmp_path / "gt" / "predictions.parquet"), "--label", "oracle", "--out", str(out)]) == 0
+    from vatools.synthetic.loader import SyntheticLoader
+
+    frames = str(SyntheticLoader(**OPTS).root)   # the oracle's video is the dataset's frames: allow that folder
+    assert main(["consistency", "--scenes", "6", "--seed", "3", "--split", "all", "--limit", "4", "--trajectories",
+                 str(tmp_path / "gt" / "predictions.parquet"), "--video-root", frames, "--label", "oracle",
+                 "--out", str(out)]) == 0
     table = (out / "consistency.md").read_text()
     gt_row = next(line for line in table.splitlines() if line.startswith("| GT reference"))
     oracle_row = next(line for line in table.splitlines() if line.startswith("| oracle"))

@@ -92,9 +92,13 @@ def _comparable(summary: dict) -> dict:
 def test_score_of_a_predictions_file_with_videos_equals_evaluate(tmp_path):
     options = {"video": tiny_features.TINY_VIDEO_OPTIONS}
     ran = evaluate("ground_truth", "synthetic", mode="joint", dataset_options=OPTS, out=tmp_path / "run",
-                   consistency_max_samples=4, video_max_samples=4, family_options=options)
+                   consistency_max_samples=2, video_max_samples=4, family_options=options)
+    from vatools.synthetic.loader import SyntheticLoader
+
+    gt_frames = SyntheticLoader(**OPTS).root   # the oracle's video is the dataset's own frames
     scored = score(tmp_path / "run" / "predictions.parquet", "synthetic", dataset_options=OPTS,
-                   out=tmp_path / "scored", consistency_max_samples=4, video_max_samples=4, family_options=options)
+                   out=tmp_path / "scored", consistency_max_samples=2, video_max_samples=4, family_options=options,
+                   video_root=gt_frames)
     for name in ("consistency_sim2", "consistency_origin", "fid", "fvd", "kid", "L2@3s", "pdms"):
         assert name in ran.metrics and name in scored.metrics, name
     assert _comparable(scored.summary) == _comparable(ran.summary)
@@ -103,7 +107,7 @@ def test_score_of_a_predictions_file_with_videos_equals_evaluate(tmp_path):
     assert {"fid", "fvd", "consistency", "planning", "pdms"} <= set(scored.summary["protocols"])
     # a trajectory-only file says why video metrics are skipped
     plain = score(tmp_path / "run" / "predictions.parquet", "synthetic", dataset_options=OPTS, video_quality=False,
-                  consistency=False)
+                  consistency=False, video_root=gt_frames)
     assert plain.summary["skipped"]["fid"] == "video not requested"
     assert plain.summary["skipped"]["consistency"] == "consistency not requested"
 

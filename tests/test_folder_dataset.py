@@ -96,7 +96,14 @@ def test_truncated_jpeg_found_by_decode(tmp_path, small_dataset):
     data = open(frame, "rb").read()
     open(frame, "wb").write(data[:20])  # header intact, image data gone
     FolderLoader(root).get(token)  # the cheap header check passes
-    with pytest.raises(DatasetError, match="cannot be decoded"):
+    with pytest.raises(DatasetError, match="truncated"):
+        FolderLoader(root, verify="decode").get(token)
+    # cut to a third: OpenCV still decodes it (grey below), the missing end-of-image marker gives it away
+    open(frame, "wb").write(data[:len(data) // 3])
+    import cv2
+
+    assert cv2.imread(str(frame)) is not None
+    with pytest.raises(DatasetError, match="truncated"):
         FolderLoader(root, verify="decode").get(token)
 
 

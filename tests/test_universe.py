@@ -202,7 +202,8 @@ def test_video_only_run_writes_a_readable_predictions_file(tmp_path):
     assert "L2@3s" not in run.summary["metrics"] and "consistency" in run.summary["skipped"]
     preds = read_predictions(tmp_path / "predictions.parquet")
     p = preds["syn-3-0000-k03"]
-    assert p.trajectory is None and str(p.video).endswith(".mp4")
+    # the generated video is kept losslessly as PNG frames in the run directory
+    assert p.trajectory is None and isinstance(p.video, tuple) and p.video[0].endswith("0000.png")
     from vatools.video import load_clip
     assert len(load_clip(p.video)) == 8
 

@@ -72,7 +72,8 @@ def folder_stats(path, extractor, *, clips: bool, rank: int = 0, world: int = 1,
         items = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     if not items:
         raise MediaError(f"no {'clips' if clips else 'images'} found", path=str(path))
-    loaded = [(p.name, (lambda p=p: load_clip(p)) if clips else (lambda p=p: load_frame(p))) for p in items]
+    frames = getattr(extractor, "frames", None)
+    loaded = [(p.name, (lambda p=p: load_clip(p, frames)) if clips else (lambda p=p: load_frame(p))) for p in items]
     result = feature_statistics(loaded, extractor, kind="clips" if clips else "images",
                                 frames=getattr(extractor, "frames", None), batch_size=batch_size, rank=rank,
                                 world=world, desc=path.name)

@@ -29,7 +29,7 @@ import json
 import math
 import os
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -140,8 +140,12 @@ def _read_rows(path: Path) -> tuple[list[str], list[dict], list[Problem]]:
 
 def _check_number(value) -> str | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return f"expected a number, got {value!r}"
-    if not math.isfinite(value):
+        return f"expected a number, got {value!r}"[:120]
+    try:
+        as_float = float(value)
+    except OverflowError:
+        return f"number out of range ({str(value)[:20]}…, {len(str(value))} digits)"
+    if not math.isfinite(as_float):
         return f"non-finite value {value}"
     return None
 
@@ -164,6 +168,13 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
                                     "meta, this one looks like a typo", column=c))
     if any(p.column in REQUIRED_COLUMNS for p in problems):
         return problems
+    for c in columns:   # an extra column becomes a typed Parquet column: one type per column
+        if c in known:
+            continue
+        kinds = {"number" if isinstance(r[c], (int, float)) and not isinstance(r[c], bool) else type(r[c]).__name__
+                 for r in rows if r.get(c) is not None}
+        if len(kinds) > 1:
+            problems.append(Problem(f"extra column mixes value types {sorted(kinds)}; give it one type", column=c))
     counts = Counter(r.get("token") for r in rows)
     lengths: Counter = Counter()
     widths: Counter = Counter()
@@ -225,11 +236,14 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
     return problems
 
 
-def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None) -> ValidationReport:
+def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None, *,
+                         video_roots: Sequence[str | os.PathLike] = (), videos: bool = True) -> ValidationReport:
     """Check a predictions file; every problem is reported (nothing raises for bad content).
 
-    The report's ``predictions`` holds the file's rows as :class:`~vatools.schema.Prediction` objects when
-    the file has no problem.
+    Video paths are resolved against the file's folder and must stay inside it or one of ``video_roots``
+    (``..``, absolute paths and symlinks that lead elsewhere are refused). The report's ``predictions``
+    holds the file's rows as :class:`~vatools.schema.Prediction` objects when the file has no problem.
+    ``videos=False`` drops the video columns unread (a caller that needs trajectories only).
     """
     path = Path(path)
     report = ValidationReport(path=str(path))
@@ -241,7 +255,10 @@ def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str]
     report.num_rows = len(rows)
     expected = None if expected_tokens is None else set(expected_tokens)
     report.problems.extend(problems)
+    if not videos:
+        rows = [{k: v for k, v in r.items() if k not in ("video_path", "video_frames")} for r in rows]
     report.problems.extend(_check_rows(columns, rows, expected))
+    report.problems.extend(_contained_paths(rows, path.parent, video_roots))
     if expected is not None:
         present = {r.get("token") for r in rows}
         report.missing_tokens = sorted(expected - present)
@@ -251,7 +268,8 @@ def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str]
 
 
 
-def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None) -> dict[str, Prediction]:
+def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None, *,
+                     video_roots: Sequence[str | os.PathLike] = (), videos: bool = True) -> dict[str, Prediction]:
     """Read a predictions file into ``{token: Prediction}``.
 
     Raises:
@@ -259,9 +277,30 @@ def read_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | N
             count of the others); with ``expected_tokens``, also for unknown tokens (missing ones are the
             caller's policy).
     """
-    report = validate_predictions(path, expected_tokens)
+    report = validate_predictions(path, expected_tokens, video_roots=video_roots, videos=videos)
     report.raise_on_problems()
     return report.predictions
+
+
+def _inside(path: str, roots: Sequence[str]) -> bool:
+    real = os.path.realpath(path)
+    return any(real == r or real.startswith(r.rstrip(os.sep) + os.sep) for r in roots)
+
+
+def _contained_paths(rows: list[dict], base: Path, video_roots) -> list[Problem]:
+    """Video paths that resolve (symlinks followed) outside the file's folder and the allowed roots."""
+    roots = [os.path.realpath(r) for r in (base, *video_roots)]
+    problems = []
+    for r in rows:
+        token = r.get("token")
+        for column in ("video_path", "video_frames"):
+            value = r.get(column)
+            refs = [value] if isinstance(value, str) else (value if isinstance(value, list) else [])
+            bad = next((f for f in refs if isinstance(f, str) and not _inside(str(base / f), roots)), None)
+            if bad is not None:
+                problems.append(Problem(f"path {bad!r} leads outside the predictions file's folder (pass --video-root "
+                                        "DIR to allow a folder of videos elsewhere)", token=token, column=column))
+    return problems
 
 
 def _to_predictions(rows: list[dict], base: Path) -> dict[str, Prediction]:

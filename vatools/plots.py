@@ -79,7 +79,7 @@ def video_strip(sample: Sample, prediction: Prediction, path=None, max_frames: i
 
     plt = _plt()
     gt = [load_frame(f) for f in sample.future_frames[:max_frames]]
-    gen = list(load_clip(prediction.video))[:max_frames] if prediction.video is not None else []
+    gen = load_clip(prediction.video, max_frames) if prediction.video is not None else []
     n = max(len(gt), len(gen), 1)
     fig, axes = plt.subplots(2, n, figsize=(1.6 * n, 2.4), squeeze=False)
     for k in range(n):

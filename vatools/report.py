@@ -8,19 +8,19 @@ longest horizon) and a video strip when the model returned video, then the HTML 
 from __future__ import annotations
 
 import html
-import re
 from pathlib import Path
 
 from .atomic import atomic_write
 from .results import protocol_name
+from .run_dir import safe_name
 from .tables import build_table, layouts, markdown_table, render_table, run_label
 
 MAX_BEV = 4
 
 
 def plot_name(token: str, kind: str = "bev") -> str:
-    """A file name for the ``kind`` plot of ``token`` (unsafe characters replaced)."""
-    return f"{kind}_{re.sub(r'[^A-Za-z0-9_.-]', '_', token)}.png"
+    """A file name for the ``kind`` plot of ``token`` (unsafe characters replaced: it never names a path)."""
+    return f"{kind}_{safe_name(token)}.png"
 
 
 def applicable_layouts(summary: dict) -> list[str]:
@@ -100,6 +100,15 @@ def _html(summary, metric_rows, tables, images, out: Path) -> str:
             rel = Path(path).relative_to(out).as_posix()
             parts.append(f"<figure><img src=\"{e(rel)}\" alt=\"{e(caption)}\"><figcaption>{e(caption)}</figcaption>"
                          "</figure>")
+    for key, title in (("load_failures", "Samples that could not be loaded (not scored)"),
+                       ("missing_predictions", "Dataset tokens without a prediction (not scored)")):
+        record = summary.get(key)
+        if record:
+            parts.append(f"<h2>{e(title)}: {record['count']}</h2><ul>")
+            for item in (record.get("items") or record.get("tokens") or [])[:50]:
+                text = f"{item['token']}: {item['reason']}" if isinstance(item, dict) else str(item)
+                parts.append(f"<li>{e(text)}</li>")
+            parts.append("</ul>")
     if summary.get("skipped"):
         parts.append("<h2>Skipped</h2><ul>")
         parts += [f"<li>{e(k)}: {e(str(v))}</li>" for k, v in summary["skipped"].items()]

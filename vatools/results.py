@@ -154,13 +154,19 @@ def read_per_sample(path: str | os.PathLike) -> list[dict]:
     return pq.read_table(path).to_pylist()
 
 
-def write_run(out_dir: str | os.PathLike, result: RunResult) -> Path:
-    """Write a run directory (summary last) and return its path."""
+def write_run(out_dir: str | os.PathLike, result: RunResult, *, summary: bool | None = None) -> Path:
+    """Write a run directory and return its path.
+
+    ``config.json`` and ``per_sample.parquet`` with ``summary=False``, ``summary.json`` with ``summary=True``,
+    or all three, the summary last (None).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / CONFIG, _json_safe(result.summary.get("config", {})))
-    write_per_sample(out / PER_SAMPLE, result.per_sample)
-    atomic_write_json(out / SUMMARY, _json_safe(result.summary))
+    if summary is not True:
+        atomic_write_json(out / CONFIG, _json_safe(result.summary.get("config", {})))
+        write_per_sample(out / PER_SAMPLE, result.per_sample)
+    if summary is not False:
+        atomic_write_json(out / SUMMARY, _json_safe(result.summary))
     result.out_dir = out
     return out
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from . import registry
@@ -18,7 +19,7 @@ from .errors import DatasetError, PredictionsFileError
 from .families import ScoringContext, create_families, family_names, resolve_names
 from .families.base import FamilyResult
 from .results import RunResult, new_summary, token_list_sha256
-from .run_dir import check_out, finish, is_privileged, json_options, partial_dir, peak_rss_mb, predict_all
+from .run_dir import ShardStore, check_out, finish, is_privileged, json_options, peak_rss_mb, predict_all, run_lock
 from .schema import Prediction
 
 
@@ -191,37 +192,39 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
     are written batch by batch and an interrupted run resumes from them; a finished run is replaced only with
     ``overwrite``.
     """
-    out = check_out(out, overwrite)
-    families, skipped = choose_families(metrics, family_options, planning=planning, pdms=pdms,
-                                        consistency=consistency, vo_backend=vo_backend,
-                                        consistency_max_samples=consistency_max_samples,
-                                        video_quality=video_quality, video_max_samples=video_max_samples,
-                                        device=device)
-    model_options = dict(model_options or {})
-    if checkpoint is not None:
-        model_options["checkpoint"] = checkpoint
-    model = resolve_model(model, **model_options)
-    loader = resolve_dataset(dataset, split=split, root=root, **(dataset_options or {}))
-    tokens = list(tokens) if tokens is not None else loader.tokens()
-    samples = list(loader.iter_samples(tokens))
-    tokens = [s.token for s in samples]
-    if not samples:
-        raise DatasetError(f"dataset {getattr(loader, 'name', loader)!r} has no samples to evaluate")
-    model_info, dataset_info = _model_info(model, checkpoint), _dataset_info(loader, tokens, dataset_options)
-    shard_dir = partial_dir(out, {"model": model_info, "dataset": dataset_info, "mode": mode,
-                                  "batch_size": batch_size, "model_options": json_options(model_options)})
-    resumed = len(list(shard_dir.glob("predictions-*.parquet"))) if shard_dir is not None else 0
-    started = time.perf_counter()
-    predictions = predict_all(model, samples, mode=mode, batch_size=batch_size, shard_dir=shard_dir)
-    predict_s = time.perf_counter() - started
-    summary = new_summary(model=model_info, dataset=dataset_info, protocols={},
-                          config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
-                                  "dataset_options": json_options(dataset_options),
-                                  "executor": getattr(executor, "name", executor)})
-    summary["timing"] = {"predict_s": predict_s, "predict_ms_per_sample": 1000 * predict_s / len(samples),
-                         "resumed_batches": resumed, "peak_rss_mb": peak_rss_mb()}
-    return _score_and_finish(summary, loader, samples, predictions, families, skipped, out, executor=executor,
-                             workers=workers, address=address)
+    with run_lock(None if out is None else Path(out)):
+        out = check_out(out, overwrite)
+        families, skipped = choose_families(metrics, family_options, planning=planning, pdms=pdms,
+                                            consistency=consistency, vo_backend=vo_backend,
+                                            consistency_max_samples=consistency_max_samples,
+                                            video_quality=video_quality, video_max_samples=video_max_samples,
+                                            device=device)
+        model_options = dict(model_options or {})
+        if checkpoint is not None:
+            model_options["checkpoint"] = checkpoint
+        model = resolve_model(model, **model_options)
+        loader = resolve_dataset(dataset, split=split, root=root, **(dataset_options or {}))
+        tokens = list(tokens) if tokens is not None else loader.tokens()
+        samples = list(loader.iter_samples(tokens))
+        tokens = [s.token for s in samples]
+        if not samples:
+            raise DatasetError(f"dataset {getattr(loader, 'name', loader)!r} has no samples to evaluate")
+        model_info, dataset_info = _model_info(model, checkpoint), _dataset_info(loader, tokens, dataset_options)
+        fingerprint = {"model": model_info, "dataset": dataset_info, "mode": mode, "batch_size": batch_size,
+                       "model_options": json_options(model_options)}
+        shards = ShardStore(out, fingerprint) if out is not None else None
+        resumed = shards.resumed if shards is not None else 0
+        started = time.perf_counter()
+        predictions = predict_all(model, samples, mode=mode, batch_size=batch_size, shards=shards)
+        predict_s = time.perf_counter() - started
+        summary = new_summary(model=model_info, dataset=dataset_info, protocols={},
+                              config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
+                                      "dataset_options": json_options(dataset_options),
+                                      "executor": getattr(executor, "name", executor)})
+        summary["timing"] = {"predict_s": predict_s, "predict_ms_per_sample": 1000 * predict_s / len(samples),
+                             "resumed_batches": resumed, "peak_rss_mb": peak_rss_mb()}
+        return _score_and_finish(summary, loader, samples, predictions, families, skipped, out, executor=executor,
+                                 workers=workers, address=address)
 
 
 def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None, root=None,
@@ -229,41 +232,45 @@ def score(predictions: Any, dataset: Any = "synthetic", *, out=None, split=None,
           pdms: str | None = "navsim_v1.1", metrics=None, family_options: Mapping | None = None,
           vo_backend: str = "opencv", consistency: bool = True, consistency_max_samples: int | None = None,
           device: str = "auto", video_quality: bool = True, video_max_samples: int | None = None,
-          label: str | None = None, executor="serial", workers: int | None = None, address: str | None = None,
+          label: str | None = None, video_root=None, executor="serial", workers: int | None = None,
+          address: str | None = None,
           dataset_options: dict | None = None, overwrite: bool = False) -> RunResult:
     """Score a predictions file (or a ``{token: Prediction}`` mapping) against ``dataset``.
 
     The file passes exactly the checks of ``vatools validate`` (:func:`vatools.validation.validate`), then the
     same metric families as :func:`evaluate` run; videos in the file are scored for consistency and video
-    quality. ``label`` names the row in tables (default: the file name's stem).
+    quality. ``label`` names the row in tables (default: the file name's stem). Video paths in the file must
+    stay inside its folder or ``video_root``.
     """
-    from .results import file_sha256
-    from .validation import validate
+    with run_lock(None if out is None else Path(out)):
+        from .results import file_sha256
+        from .validation import validate
 
-    out = check_out(out, overwrite)
-    families, skipped = choose_families(metrics, family_options, planning=planning, pdms=pdms,
-                                        consistency=consistency, vo_backend=vo_backend,
-                                        consistency_max_samples=consistency_max_samples,
-                                        video_quality=video_quality, video_max_samples=video_max_samples,
-                                        device=device)
-    loader = resolve_dataset(dataset, split=split, root=root, **(dataset_options or {}))
-    source = str(predictions) if isinstance(predictions, (str, os.PathLike)) else None
-    report = validate(predictions, loader=loader, families=families)
-    report.raise_on_problems()
-    if report.missing_tokens and not allow_missing:
-        raise PredictionsFileError(f"{len(report.missing_tokens)} dataset tokens have no prediction (first: "
-                                   f"{report.missing_tokens[0]!r}); pass allow_missing=True (--allow-missing) to "
-                                   f"score the {len(report.samples)} others and report them", path=source)
-    samples = report.samples
-    model = {"name": "predictions", "distribution": None, "version": None, "checkpoint": source,
-             "checkpoint_sha256": file_sha256(source) if source else None, "privileged": False,
-             "label": label or (os.path.splitext(os.path.basename(source))[0] if source else "predictions")}
-    summary = new_summary(model=model,
-                          dataset=_dataset_info(loader, [s.token for s in samples], dataset_options), protocols={},
-                          config={"command": "score", "predictions": source, "allow_missing": allow_missing,
-                                  "dataset_options": json_options(dataset_options),
-                                  "executor": getattr(executor, "name", executor)})
-    if report.missing_tokens:
-        summary["missing_predictions"] = {"count": len(report.missing_tokens), "tokens": report.missing_tokens}
-    return _score_and_finish(summary, loader, samples, report.predictions, families, skipped, out,
-                             executor=executor, workers=workers, address=address)
+        out = check_out(out, overwrite)
+        families, skipped = choose_families(metrics, family_options, planning=planning, pdms=pdms,
+                                            consistency=consistency, vo_backend=vo_backend,
+                                            consistency_max_samples=consistency_max_samples,
+                                            video_quality=video_quality, video_max_samples=video_max_samples,
+                                            device=device)
+        loader = resolve_dataset(dataset, split=split, root=root, **(dataset_options or {}))
+        source = str(predictions) if isinstance(predictions, (str, os.PathLike)) else None
+        report = validate(predictions, loader=loader, families=families,
+                          video_roots=[video_root] if video_root is not None else [])
+        report.raise_on_problems()
+        if report.missing_tokens and not allow_missing:
+            raise PredictionsFileError(f"{len(report.missing_tokens)} dataset tokens have no prediction (first: "
+                                       f"{report.missing_tokens[0]!r}); pass allow_missing=True (--allow-missing) to "
+                                       f"score the {len(report.samples)} others and report them", path=source)
+        samples = report.samples
+        model = {"name": "predictions", "distribution": None, "version": None, "checkpoint": source,
+                 "checkpoint_sha256": file_sha256(source) if source else None, "privileged": False,
+                 "label": label or (os.path.splitext(os.path.basename(source))[0] if source else "predictions")}
+        summary = new_summary(model=model,
+                              dataset=_dataset_info(loader, [s.token for s in samples], dataset_options), protocols={},
+                              config={"command": "score", "predictions": source, "allow_missing": allow_missing,
+                                      "dataset_options": json_options(dataset_options),
+                                      "executor": getattr(executor, "name", executor)})
+        if report.missing_tokens:
+            summary["missing_predictions"] = {"count": len(report.missing_tokens), "tokens": report.missing_tokens}
+        return _score_and_finish(summary, loader, samples, report.predictions, families, skipped, out,
+                                 executor=executor, workers=workers, address=address)

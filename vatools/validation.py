@@ -19,7 +19,8 @@ from .families import ScoringContext
 from .io import Problem, ValidationReport, validate_predictions
 
 
-def validate(predictions, *, loader=None, families: Sequence = (), expected_tokens=None) -> ValidationReport:
+def validate(predictions, *, loader=None, families: Sequence = (), expected_tokens=None,
+             video_roots: Sequence = ()) -> ValidationReport:
     """Check a predictions file (or a ``{token: Prediction}`` mapping) against ``loader`` and ``families``.
 
     ``expected_tokens`` defaults to the loader's tokens. The report's ``predictions`` and ``samples`` (the
@@ -28,7 +29,7 @@ def validate(predictions, *, loader=None, families: Sequence = (), expected_toke
     if expected_tokens is None and loader is not None:
         expected_tokens = loader.tokens()
     if isinstance(predictions, (str, os.PathLike)):
-        report = validate_predictions(predictions, expected_tokens)
+        report = validate_predictions(predictions, expected_tokens, video_roots=video_roots)
     elif isinstance(predictions, Mapping):
         report = ValidationReport(path="(predictions)", num_rows=len(predictions), predictions=dict(predictions))
         if expected_tokens is not None:

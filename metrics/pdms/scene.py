@@ -227,7 +227,11 @@ class AreaMap:
             pairs = items.items() if isinstance(items, Mapping) else ((f"{layer}:{i}", p) for i, p in
                                                                        enumerate(items))
             for pid, poly in pairs:
-                geom = shapely.from_wkt(poly) if isinstance(poly, str) else poly
+                try:
+                    geom = shapely.from_wkt(poly) if isinstance(poly, str) else poly
+                except shapely.errors.GEOSException as exc:
+                    raise MetricError(f"scene {token!r}: map_polygons[{layer!r}] entry {pid!r} is not valid WKT "
+                                      f"({exc})") from None
                 if not isinstance(geom, (Polygon, shapely.MultiPolygon)) or geom.is_empty:
                     raise MetricError(f"scene {token!r}: map_polygons[{layer!r}] entry {pid!r} is not a polygon")
                 shapely.prepare(geom)

@@ -3,8 +3,8 @@
 Every command module has ``add_parser(subparsers)`` and ``run(args) -> exit code``. Errors that vatools
 raises for bad input (:class:`vatools.errors.VatoolsError`, the metric leaves'
 :class:`vatools.metrics.errors.MetricError`, unknown plugins, missing extras) are printed as one line and
-exit with 2; anything else is a bug and keeps its traceback. ``-v`` prints the traceback of a reported
-error too.
+exit with 2, and so are the file system's refusals (a missing file, no permission, no space: the file is
+named); anything else is a bug and keeps its traceback. ``-v`` prints the traceback of a reported error too.
 """
 
 from __future__ import annotations
@@ -55,6 +55,12 @@ def main(argv=None) -> int:
         if args.verbose:
             traceback.print_exc()
         print(f"vatools {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:   # the file system said no (missing file, permission, no space): name the file
+        if args.verbose:
+            traceback.print_exc()
+        where = exc.filename or "a file"
+        print(f"vatools {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

@@ -68,6 +68,9 @@ def add_family_args(p: argparse.ArgumentParser) -> None:
                         "`vatools ls metric_families` lists them)")
     p.add_argument("--metric-option", action="append", default=[], metavar="FAMILY.KEY=VALUE",
                    help="an option of a metric family, e.g. video.max_samples=64; repeatable")
+    p.add_argument("--video-root", default=None,
+                   help="a folder the predictions file's video paths may point into (default: only the file's own "
+                        "folder)")
 
 
 def add_scoring_args(p: argparse.ArgumentParser) -> None:
@@ -123,6 +126,13 @@ def print_summary(result) -> None:
         print(render_table(build_table(runs, layout), "md"))
     for name, why in summary["skipped"].items():
         print(f"skipped {name}: {why}")
+    for key, what in (("load_failures", "samples could not be loaded"),
+                      ("missing_predictions", "dataset tokens have no prediction")):
+        record = summary.get(key)
+        if record:
+            shown = record.get("items") or record.get("tokens") or []
+            first = "; ".join(f"{i['token']}: {i['reason']}" if isinstance(i, dict) else str(i) for i in shown[:3])
+            print(f"WARNING: {record['count']} {what} (not scored): {first}{' …' if record['count'] > 3 else ''}")
     if result.out_dir is not None:
         print(f"run directory: {result.out_dir}")
     else:

@@ -16,6 +16,7 @@ def add_parser(sub) -> None:
     add_dataset_args(p)
     p.add_argument("--trajectories", default=None, help="predictions file of the model (trajectories, videos)")
     p.add_argument("--pred-video", default=None, help="folder of per-token model videos (<token>.mp4 or <token>/)")
+    p.add_argument("--video-root", default=None, help="a folder the predictions file's video paths may point into")
     p.add_argument("--gt-video", default=None, help="folder of per-token GT videos (default: the dataset's frames)")
     p.add_argument("--backend", default="opencv", choices=tuple(BACKENDS), help="visual odometry backend")
     p.add_argument("--vo-dir", default=None, help="files backend: folder of <token>.txt TUM trajectories")
@@ -33,7 +34,8 @@ def run(args) -> int:
     from vatools.runner import resolve_dataset
 
     loader = resolve_dataset(args.dataset, split=dataset_split(args), root=args.root, **dataset_options(args))
-    preds = read_predictions(args.trajectories) if args.trajectories else None
+    roots = [r for r in (args.pred_video, args.video_root) if r]
+    preds = read_predictions(args.trajectories, video_roots=roots) if args.trajectories else None
     rows, skipped = consistency_table_rows(
         loader, model_predictions=preds, model_label=args.label, gt_video_dir=args.gt_video,
         pred_video_dir=args.pred_video, backend=args.backend,

@@ -34,7 +34,9 @@ def run(args) -> int:
         loader = resolve_dataset(ds["name"], split=ds.get("split"), root=ds.get("root"),
                                  **dict(ds.get("options") or {}))
         sample = loader.get(args.token)
-        preds = read_predictions(Path(args.run) / PREDICTIONS)
+        # videos may be the run's own frames or the dataset's (the oracle's GT video), nowhere else
+        roots = [r for r in (ds.get("root"),) if r]
+        preds = read_predictions(Path(args.run) / PREDICTIONS, video_roots=roots)
         row = next((r for r in run_.per_sample if r["token"] == args.token), None)
         written.append(bev_plot(sample, preds.get(args.token), row, out / plot_name(args.token)))
         if preds.get(args.token) is not None and preds[args.token].video is not None and sample.future_frames:

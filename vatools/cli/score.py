@@ -21,6 +21,6 @@ def run(args) -> int:
     from vatools.runner import score
 
     result = score(args.predictions, args.dataset, allow_missing=args.allow_missing, label=args.label,
-                   **scoring_kwargs(args))
+                   video_root=args.video_root, **scoring_kwargs(args))
     print_summary(result)
     return 0

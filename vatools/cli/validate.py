@@ -29,7 +29,8 @@ def run(args) -> int:
     if args.dataset:
         loader = resolve_dataset(args.dataset, split=dataset_split(args), root=args.root, **dataset_options(args))
         families, _ = choose_families(args.metrics, family_options(args), planning=args.planning, pdms=args.pdms)
-    report = validate(args.file, loader=loader, families=families, expected_tokens=expected)
+    report = validate(args.file, loader=loader, families=families, expected_tokens=expected,
+                      video_roots=[args.video_root] if args.video_root else [])
     for line in report.lines():
         print(line)
     if report.ok:

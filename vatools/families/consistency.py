@@ -91,7 +91,7 @@ class ConsistencyFamily(MetricFamily):
             if s.camera is None or not s.history_frames or abs(s.frame_dt_s - p.dt_s) > 1e-9:
                 skipped_samples += 1
                 continue
-            frames = [load_frame(s.history_frames[-1]), *load_clip(p.video)]
+            frames = [load_frame(s.history_frames[-1]), *load_clip(p.video, len(p.trajectory))]
             T = min(len(frames) - 1, len(p.trajectory))
             r = vo.estimate(frames[:T + 1], s.camera.K, clip_id=s.token)
             vo_xy = camera_track_on_ground(r.T_wc, s.camera.cam_to_ego)[None, :T]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vatools.errors import PredictionsFileError
+from vatools.errors import DatasetError, PredictionsFileError
 from vatools.io import Problem
 from vatools.loaders.base import DeclaresEgoBox
 from vatools.metrics import protocols
@@ -56,6 +56,9 @@ def planning_conventions(preset: str, loader=None) -> PlanningConventions:
 def prediction_problems(sample, prediction, conv: PlanningConventions) -> list[Problem]:
     """Why ``prediction`` cannot be scored against ``sample`` under ``conv`` (empty when it can)."""
     p, T = prediction, conv.num_steps
+    if abs(sample.trajectory_dt_s - conv.dt_s) > 1e-9:   # e.g. 0.6 s steps would be read as 0.5 s ones
+        return [Problem(f"the dataset's GT steps are {sample.trajectory_dt_s:g} s; protocol {conv.name!r} scores "
+                        f"{conv.dt_s:g} s steps", token=sample.token, column="trajectory_dt_s")]
     if p.trajectory is None:
         return [Problem("no trajectory", token=sample.token, column="trajectory")]
     out = []
@@ -81,6 +84,8 @@ def stack_predictions(samples: Sequence, predictions: Mapping, conv: PlanningCon
     for i, s in enumerate(samples):
         p = predictions[s.token]
         problems = prediction_problems(s, p, conv)
+        if problems and problems[0].column == "trajectory_dt_s":
+            raise DatasetError(problems[0].message, token=s.token, field="trajectory_dt_s")
         if problems:
             raise PredictionsFileError(problems[0].message, token=s.token, column=problems[0].column)
         traj = p.trajectory[:horizon]

@@ -101,7 +101,7 @@ class VideoFamily(MetricFamily):
         for metric, extractor in extractors.items():
             kind = "frames" if metric == "fid" else "clips"
             gt = [(s.token, lambda s=s: [load_frame(f) for f in s.future_frames[:frames]]) for s in samples]
-            fake = [(s.token, lambda s=s: load_clip(predictions[s.token].video)[:frames]) for s in samples]
+            fake = [(s.token, lambda s=s: load_clip(predictions[s.token].video, frames)) for s in samples]
             real = feature_statistics(gt, extractor, kind=kind, frames=frames, keep_features=metric == "fid",
                                       desc=f"{metric} GT")
             gen = feature_statistics(fake, extractor, kind=kind, frames=frames, keep_features=metric == "fid",

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..results import PER_SAMPLE, PREDICTIONS, read_run
+from ..run_dir import safe_name
 
 
 def open_run_dataset(summary: dict):
@@ -42,13 +43,14 @@ def inspect_run(run_dir, *, token: str | None = None, out=None, all_collisions: 
     run = read_run(run_dir)
     tokens = _tokens_to_export(run, token, all_collisions)
     loader = open_run_dataset(run.summary)
-    preds = read_predictions(Path(run_dir) / PREDICTIONS) if (Path(run_dir) / PREDICTIONS).exists() else {}
+    path = Path(run_dir) / PREDICTIONS
+    preds = read_predictions(path, videos=False) if path.exists() else {}   # trajectories only: no video is opened
     records = {r["token"]: r for r in run.per_sample}
     conv = run.summary.get("protocols", {}).get("planning", {}).get("conventions", {})
     ego = {k: conv[k] for k in ("ego_length_m", "ego_width_m", "ego_offset_m") if k in conv}
     if all_collisions or out is None:
         folder = Path(out or Path(run_dir) / "scenes")
-        targets = [folder / f"{t}.glb" for t in tokens]
+        targets = [folder / f"{safe_name(t)}.glb" for t in tokens]   # a token never names a path
     else:
         targets = [Path(out)]
     written = []

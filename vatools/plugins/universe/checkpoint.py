@@ -12,6 +12,8 @@ import os
 from importlib import resources
 from pathlib import Path
 
+from vatools.errors import MissingFileError, VatoolsError
+
 from .config import UniverseConfig
 from .model import Universe
 
@@ -44,25 +46,51 @@ def save_checkpoint(model: Universe, path, info: dict | None = None) -> str:
     return file_sha256(path)
 
 
+class CheckpointError(VatoolsError):
+    """A UNIVERSE checkpoint or training state that is missing, damaged, altered or does not fit its config."""
+
+
+def _header(path: Path) -> tuple[dict, dict]:
+    """The metadata and the tensor shapes of a safetensors file, read from its header (no tensor data)."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), "pt") as f:
+            return f.metadata() or {}, {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"not a readable safetensors file ({exc})", path=str(path)) from None
+
+
 def load_checkpoint(path, sha256: str | None = None) -> tuple[Universe, dict]:
-    """``(model, info)`` of a checkpoint; a given ``sha256`` must match the file."""
-    from safetensors import safe_open
+    """``(model, info)`` of a checkpoint; a given ``sha256`` must match the file.
+
+    Before anything is allocated, the config in the metadata is checked against
+    :data:`~.config.BOUNDS` and the model it describes (built on PyTorch's meta device, which allocates
+    nothing) against the tensor shapes in the file's header: a tiny file claiming a huge model is refused.
+    """
+    import torch
     from safetensors.torch import load_file
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such UNIVERSE checkpoint")
+        raise MissingFileError("no such UNIVERSE checkpoint", path=str(path))
     if sha256 is not None and file_sha256(path) != sha256:
-        raise ValueError(f"{path}: sha256 mismatch (expected {sha256}); refusing to load")
-    with safe_open(str(path), "pt") as f:
-        meta = f.metadata() or {}
+        raise CheckpointError(f"sha256 mismatch (expected {sha256}); refusing to load", path=str(path))
+    meta, shapes = _header(path)
     if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a vatools UNIVERSE checkpoint (format {meta.get('format')!r})")
-    model = Universe(UniverseConfig.from_dict(json.loads(meta["config"])))
-    missing, unexpected = model.load_state_dict(load_file(str(path)), strict=False)
-    if missing or unexpected:
-        raise ValueError(f"{path}: checkpoint does not fit its config (missing {missing[:3]}, unexpected "
-                         f"{unexpected[:3]})")
+        raise CheckpointError(f"not a vatools UNIVERSE checkpoint (format {meta.get('format')!r})", path=str(path))
+    try:
+        cfg = UniverseConfig.from_dict(json.loads(meta["config"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"its config is invalid ({exc})", path=str(path)) from None
+    with torch.device("meta"):
+        expected = {k: tuple(v.shape) for k, v in Universe(cfg).state_dict().items()}
+    if expected != shapes:
+        wrong = sorted(k for k in set(expected) | set(shapes) if expected.get(k) != shapes.get(k))
+        raise CheckpointError(f"the tensors do not fit the config (e.g. {wrong[0]}: file {shapes.get(wrong[0])}, "
+                              f"config {expected.get(wrong[0])}; {len(wrong)} differ)", path=str(path))
+    model = Universe(cfg)
+    model.load_state_dict(load_file(str(path)), strict=True)
     model.eval()
     return model, json.loads(meta.get("info", "{}"))
 

@@ -19,6 +19,12 @@ from dataclasses import dataclass
 
 MASKS = ("mdvm", "va_open", "full")
 VARIANTS = ("shared", "two_dit")
+#: the largest value each size field may take (the Wan2.2-5B geometry is well inside): a config from a file
+#: is checked against these before anything is allocated
+BOUNDS = {"dim": 8192, "heads": 128, "layers": 128, "ffn": 65536, "latent_channels": 256, "patch": 16,
+          "hist_latent_frames": 64, "fut_latent_frames": 64, "traj_points": 256, "text_len": 4096, "text_dim": 8192,
+          "history_frames": 256, "future_frames": 256, "steps": 1000, "freq_dim": 8192}
+MAX_IMAGE_SIDE = 4096
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,14 @@ class UniverseConfig:
     eps: float = 1e-6
 
     def __post_init__(self):
+        for name, limit in BOUNDS.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= limit:
+                raise ValueError(f"UniverseConfig.{name} must be an integer in [1, {limit}], got {value!r}")
+        for name, limit in (("latent_hw", MAX_IMAGE_SIDE // 8), ("image_hw", MAX_IMAGE_SIDE)):
+            value = getattr(self, name)
+            if not (len(value) == 2 and all(isinstance(v, int) and 1 <= v <= limit for v in value)):
+                raise ValueError(f"UniverseConfig.{name} must be two integers in [1, {limit}], got {value!r}")
         if self.mask not in MASKS:
             raise ValueError(f"mask must be one of {MASKS}, got {self.mask!r}")
         if self.variant not in VARIANTS:

@@ -93,6 +93,31 @@ def fit_codec(model: Universe, samples, n_frames: int, seed: int) -> None:
     model.codec.fit(frames)
 
 
+TRAIN_STATE_KEYS = ("model", "ema", "optimizer", "scheduler", "generator", "step")
+
+
+def load_train_state(path: Path) -> dict:
+    """A training state written by :func:`train`, checked for its keys and types before use.
+
+    It is loaded with ``weights_only=True``: tensors and plain containers only, nothing executes.
+    """
+    from .checkpoint import CheckpointError
+
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as exc:   # torch raises UnpicklingError, RuntimeError or EOFError for a bad file
+        raise CheckpointError(f"not a loadable training state ({type(exc).__name__}: {str(exc)[:200]})",
+                              path=str(path)) from None
+    missing = [k for k in TRAIN_STATE_KEYS if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise CheckpointError(f"the training state lacks {missing}", path=str(path))
+    if not all(isinstance(state[k], dict) for k in ("model", "ema", "optimizer", "scheduler")) or \
+            not isinstance(state["generator"], torch.Tensor) or isinstance(state["step"], bool) or \
+            not isinstance(state["step"], int):
+        raise CheckpointError("the training state's entries have the wrong types", path=str(path))
+    return state
+
+
 def train(model_config: UniverseConfig | str, samples, out, *, train_config: TrainConfig | None = None,
           resume: bool = False, bf16: bool | None = None, device: str = "cpu", **overrides) -> dict:
     """Train a UNIVERSE model on ``samples``; writes ``out/<name>.safetensors`` (EMA weights) and its record."""
@@ -105,7 +130,7 @@ def train(model_config: UniverseConfig | str, samples, out, *, train_config: Tra
     state_path = out / "train_state.pt"
     started = time.perf_counter()
     if resume and state_path.exists():
-        state = torch.load(state_path, weights_only=True)
+        state = load_train_state(state_path)
         model.load_state_dict(state["model"])
     else:
         state = None
