@@ -151,7 +151,8 @@ def check_frame_file(path: str, verify: str) -> str | None:
         with open(path, "rb") as f:
             f.seek(max(0, os.path.getsize(path) - 64))
             tail = f.read().rstrip(b"\x00")
-        ending = {b"\xff\xd8\xff": b"\xff\xd9", b"\x89PNG\r\n\x1a\n": b"IEND\xaeB`\x82"}.get(magic)
+        endings = {b"\xff\xd8\xff": b"\xff\xd9", b"\x89PNG\r\n\x1a\n": b"IEND\xaeB`\x82"}
+        ending = endings.get(magic) if magic is not None else None
         if ending is not None and not tail.endswith(ending):
             return "frame file is truncated (no end-of-image marker)"
         if cv2.imread(path, cv2.IMREAD_UNCHANGED) is None:

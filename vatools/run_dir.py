@@ -23,6 +23,7 @@ import os
 import re
 import shutil
 import socket
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -233,12 +234,13 @@ class ShardStore:
 
 
 def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", batch_size: int = 64,
-                shards: ShardStore | None = None) -> dict:
+                shards: ShardStore | None = None, timing: dict | None = None) -> dict:
     """``{token: Prediction}`` for every sample, in batches, checking the model answers every token.
 
     The model gets each sample's :class:`~vatools.schema.ModelInput` (the past only); a privileged oracle
     (:func:`is_privileged`) gets the samples. With ``shards``, each batch is recorded as it completes and
     batches recorded before are read back (verified) instead of predicted: an interrupted run resumes.
+    ``timing["predict_s"]`` accumulates the time spent in ``model.predict`` (not in storing its outputs).
     """
     privileged = is_privileged(model)
     out: dict[str, Prediction] = {}
@@ -250,7 +252,10 @@ def predict_all(model, samples: Sequence[Sample], *, mode: str = "trajectory", b
         if done is not None:
             out.update(done)
             continue
+        started = time.perf_counter()
         preds = model.predict(batch if privileged else [s.model_input() for s in batch], mode=mode)
+        if timing is not None:
+            timing["predict_s"] = timing.get("predict_s", 0.0) + time.perf_counter() - started
         if len(preds) != len(batch):
             raise PredictionsFileError(f"model {model.name!r} returned {len(preds)} predictions for {len(batch)} "
                                        "samples")

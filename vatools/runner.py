@@ -9,7 +9,6 @@ records, per-sample rows and protocol records. Both return a :class:`~vatools.re
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -214,9 +213,9 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
                        "model_options": json_options(model_options)}
         shards = ShardStore(out, fingerprint) if out is not None else None
         resumed = shards.resumed if shards is not None else 0
-        started = time.perf_counter()
-        predictions = predict_all(model, samples, mode=mode, batch_size=batch_size, shards=shards)
-        predict_s = time.perf_counter() - started
+        timing: dict = {"predict_s": 0.0}
+        predictions = predict_all(model, samples, mode=mode, batch_size=batch_size, shards=shards, timing=timing)
+        predict_s = timing["predict_s"]
         summary = new_summary(model=model_info, dataset=dataset_info, protocols={},
                               config={"command": "evaluate", "mode": mode, "batch_size": batch_size,
                                       "dataset_options": json_options(dataset_options),
