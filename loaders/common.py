@@ -90,12 +90,37 @@ def on_grid(timestamps_us, dt_s: float, tolerance_s: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ safe pickles
+class StandIn:
+    """A light stand-in for a foreign class met in a pickle (a NAVSIM or nuPlan dataclass).
+
+    Unpickling creates it with ``object.__new__`` and sets its attributes from the pickled state (a dict, or
+    a ``(dict, slots)`` pair); nothing of the foreign class is imported or run. ``foreign`` names the class.
+    """
+
+    foreign = "?"
+
+    def __setstate__(self, state):
+        if isinstance(state, tuple) and len(state) == 2:
+            state = {**(state[0] or {}), **(state[1] or {})}
+        if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
+            raise pickle.UnpicklingError(f"unexpected pickled state for {self.foreign}")
+        self.__dict__.update(state)
+
+    def __repr__(self) -> str:
+        return f"<stand-in for {self.foreign}: {sorted(self.__dict__)}>"
+
+
 class RestrictedUnpickler(pickle.Unpickler):
     """Loads builtin containers, numpy arrays, dtypes and scalars; refuses every other global by name.
 
     Nothing outside the allow-list is imported or called, so a pickle whose ``__reduce__`` names
-    ``os.system`` (or anything else) raises before it can run.
+    ``os.system`` (or anything else) raises before it can run. ``stand_ins`` maps ``(module, qualname)`` of
+    allowed foreign classes to :class:`StandIn` subclasses that take their place.
     """
+
+    def __init__(self, file, *, stand_ins=None):
+        super().__init__(file)
+        self.stand_ins = dict(stand_ins or {})
 
     ALLOWED = {
         ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
@@ -107,6 +132,8 @@ class RestrictedUnpickler(pickle.Unpickler):
 
     def find_class(self, module, name):
         """Resolve a global the pickle names, refusing everything outside the allowed set."""
+        if (module, name) in self.stand_ins:
+            return self.stand_ins[(module, name)]
         if (module, name) not in self.ALLOWED:
             raise pickle.UnpicklingError(f"refusing to load global {module}.{name}: only builtin containers and "
                                          "numpy arrays are allowed in dataset pickles")
@@ -126,7 +153,7 @@ class RestrictedUnpickler(pickle.Unpickler):
         return getattr(builtins, name)
 
 
-def load_pickle(path):
-    """Unpickle ``path`` with :class:`RestrictedUnpickler`."""
+def load_pickle(path, *, stand_ins=None):
+    """Unpickle ``path`` with :class:`RestrictedUnpickler` (and its ``stand_ins``)."""
     with open(path, "rb") as f:
-        return RestrictedUnpickler(f).load()
+        return RestrictedUnpickler(f, stand_ins=stand_ins).load()

@@ -17,6 +17,9 @@ mode           string, optional            "trajectory", "video" or "joint"
 anything else  scalars, optional           kept as ``Prediction.meta``
 =============  ==========================  =====================================================
 
+A NAVSIM submission pickle (``.pkl``: ``{"team_name", ..., "predictions": [{token: Trajectory}]}``) is read
+as it is, through stand-ins for NAVSIM's classes (:mod:`vatools.loaders.navsim_submission`).
+
 :func:`validate_predictions` reports every problem it finds (one :class:`Problem` per line, naming token,
 column and value); :func:`read_predictions` raises :class:`~vatools.errors.PredictionsFileError` on the
 first one. Nothing is dropped silently.
@@ -42,6 +45,7 @@ from .schema import MODES, Prediction
 REQUIRED_COLUMNS = ("token", "trajectory", "dt_s")
 OPTIONAL_COLUMNS = ("video_path", "video_frames", "mode")
 JSONL_SUFFIXES = (".jsonl", ".json", ".ndjson")
+PICKLE_SUFFIXES = (".pkl", ".pickle")
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,8 @@ def _read_rows(path: Path) -> tuple[list[str], list[dict], list[Problem]]:
     """
     if not path.exists():
         raise PredictionsFileError("file not found", path=str(path))
+    if path.suffix.lower() in PICKLE_SUFFIXES:
+        return _read_navsim_submission(path)
     if _is_jsonl(path):
         rows, columns, problems = [], {}, []
         try:
@@ -236,6 +242,20 @@ def _check_rows(columns: list[str], rows: list[dict], expected: set[str] | None)
     return problems
 
 
+def _read_navsim_submission(path: Path) -> tuple[list[str], list[dict], list[Problem]]:
+    """A NAVSIM submission pickle as predictions rows (``vatools.loaders.navsim_submission``)."""
+    from .errors import DatasetError
+    from .loaders.navsim_submission import read_submission
+
+    try:
+        sub = read_submission(path)
+    except DatasetError as exc:
+        raise PredictionsFileError(exc.reason, path=str(path)) from None
+    rows = [{"token": t, "trajectory": poses.tolist(), "dt_s": dt} for t, (poses, dt) in sub.trajectories.items()]
+    problems = [Problem(message, token=token, column="trajectory") for token, message in sub.problems]
+    return list(REQUIRED_COLUMNS), rows, problems
+
+
 def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str] | None = None, *,
                          video_roots: Sequence[str | os.PathLike] = (), videos: bool = True) -> ValidationReport:
     """Check a predictions file; every problem is reported (nothing raises for bad content).
@@ -260,7 +280,8 @@ def validate_predictions(path: str | os.PathLike, expected_tokens: Iterable[str]
     report.problems.extend(_check_rows(columns, rows, expected))
     report.problems.extend(_contained_paths(rows, path.parent, video_roots))
     if expected is not None:
-        present = {r.get("token") for r in rows}
+        # a token whose row has a problem is reported there, not as missing
+        present = {r.get("token") for r in rows} | {p.token for p in report.problems if p.token is not None}
         report.missing_tokens = sorted(expected - present)
     if not report.problems:
         report.predictions = _to_predictions(rows, path.parent)
