@@ -41,6 +41,7 @@ from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, SampleIndex
 from .common import load_pickle, numbers, on_grid, quaternion, transform, yaw_pyquaternion
+from .pdms_scene_file import read_scene_file
 
 FRAME_DT_S = 0.5
 CAMERA = "CAM_F0"
@@ -77,6 +78,8 @@ class NavsimLoader(SampleIndex):
         tokens: keep only these scene tokens (a list, or a token file / scene-filter YAML such as navtest's).
         history, future, frame_interval, has_route: NAVSIM's ``SceneFilter`` (defaults: navtest).
         maps_dir: folder of per-token PDMS map records (default ``root/pdms_maps/<split>`` when it exists).
+        scene_cache: folder of precomputed PDMS scene files (``vatools navsim cache``; default
+            ``root/pdms_scenes/<split>`` when it exists); a token's file there is used before its map record.
         on_error: ``"raise"`` or ``"skip"`` for missing camera files.
         verify: ``"exists"`` or ``"none"`` (frame files are checked when a sample is loaded).
         image_size: CAM_F0 (width, height); the pickles do not store it (OpenScene: 1920 x 1080).
@@ -85,7 +88,8 @@ class NavsimLoader(SampleIndex):
     name = "navsim"
 
     def __init__(self, root, split: str = "mini", tokens=None, history: int = 4, future: int = 10,
-                 frame_interval: int = 1, has_route: bool = True, maps_dir=None, on_error: str = "raise",
+                 frame_interval: int = 1, has_route: bool = True, maps_dir=None, scene_cache=None,
+                 on_error: str = "raise",
                  verify: str = "exists", image_size=(1920, 1080), gap_tolerance_s: float = 0.1):
         if on_error not in ON_ERROR:
             raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
@@ -97,6 +101,9 @@ class NavsimLoader(SampleIndex):
         self.image_size, self.gap_tolerance_s = tuple(image_size), gap_tolerance_s
         default_maps = self.root / "pdms_maps" / split
         self.maps_dir = Path(maps_dir) if maps_dir is not None else (default_maps if default_maps.is_dir() else None)
+        default_cache = self.root / "pdms_scenes" / split
+        self.scene_cache = (Path(scene_cache) if scene_cache is not None
+                            else (default_cache if default_cache.is_dir() else None))
         if isinstance(tokens, (str, os.PathLike)):
             tokens = read_token_file(tokens)
         self.token_filter = None if tokens is None else list(tokens)
@@ -249,8 +256,16 @@ class NavsimLoader(SampleIndex):
         """The raw PDMS record of ``token``.
 
         The fields of :class:`vatools.metrics.pdms.PDMScene` (global frame), or None when no map record exists
-        for the token or its log ends within 5 s.
+        for the token or its log ends within 5 s. A scene file in ``scene_cache`` is read instead when present.
         """
+        if self.scene_cache is not None:
+            cached = self.scene_cache / f"{token}.npz"
+            if cached.is_file():
+                return read_scene_file(cached, token)
+        return self.pdm_scene_from_logs(token)
+
+    def pdm_scene_from_logs(self, token: str) -> dict | None:
+        """:meth:`pdm_scene` computed from the log pickles and the map record (never from the scene cache)."""
         if self.maps_dir is None:
             return None
         record_path = self.maps_dir / f"{token}.json"

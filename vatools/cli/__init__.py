@@ -17,7 +17,7 @@ import traceback
 
 #: command modules, in ``--help`` order
 COMMANDS = ("demo", "synth", "evaluate", "inputs", "score", "validate", "table", "plot", "consistency", "train",
-            "pdms_aggregate", "inspect_scene", "weights", "frechet", "stats", "ls")
+            "pdms_aggregate", "navsim", "inspect_scene", "weights", "frechet", "stats", "ls")
 
 
 def build_parser() -> argparse.ArgumentParser:

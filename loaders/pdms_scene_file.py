@@ -1,0 +1,104 @@
+"""One PDMS scene per file: an NPZ of plain arrays (no pickles), map polygons as WKB, read back exactly.
+
+A file holds the raw record :meth:`vatools.loaders.navsim.NavsimLoader.pdm_scene` returns (the fields of
+:class:`vatools.metrics.pdms.PDMScene`, global frame): ``initial_state (7,)``; the 11 agent frames
+concatenated, with ``agent_offsets (12,)`` giving each frame's rows; the map polygons as WKB bytes with their
+layers and ids; the route lane ids; the centerline; the PDM-Closed ``reference`` ``(41, 11)`` when it was
+computed (with the protocol it was computed under); the speed limit. Doubles are stored as they are, so a
+scene read back scores bit-identically to the scene that was written.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from vatools.errors import DatasetError
+
+FORMAT = "vatools-pdms-scene"
+VERSION = 1
+AGENT_FIELDS = ("track_ids", "types", "x", "y", "yaw", "length", "width", "vx", "vy")
+_TEXT_FIELDS = ("track_ids", "types")
+
+
+def write_scene_file(path, record: dict, *, reference_protocol: str | None = None) -> Path:
+    """Write one scene record atomically (a temporary file renamed into place)."""
+    path = Path(path)
+    frames = list(record["agents"])
+    counts = [len(f["track_ids"]) for f in frames]
+    arrays = {"format": np.array(FORMAT), "version": np.array(VERSION), "token": np.array(str(record["token"])),
+              "initial_state": np.asarray(record["initial_state"], np.float64),
+              "agent_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+              "centerline": np.asarray(record["centerline"], np.float64),
+              "route_lane_ids": np.array([str(i) for i in record["route_lane_ids"]], dtype=str),
+              "speed_limit_mps": np.array(np.nan if record.get("speed_limit_mps") is None
+                                          else float(record["speed_limit_mps"]))}
+    for name in AGENT_FIELDS:
+        values = [np.asarray(f[name]).reshape(-1) for f in frames]
+        joined = np.concatenate(values) if values else np.zeros(0)
+        arrays[f"agents_{name}"] = joined.astype(str) if name in _TEXT_FIELDS else joined.astype(np.float64)
+    layers, ids, blobs = [], [], []
+    for layer, items in record["map_polygons"].items():
+        pairs = items.items() if isinstance(items, dict) else ((f"{layer}:{i}", p) for i, p in enumerate(items))
+        for pid, poly in pairs:
+            geom = shapely.from_wkt(poly) if isinstance(poly, str) else poly
+            layers.append(layer)
+            ids.append(str(pid))
+            blobs.append(shapely.to_wkb(geom))
+    arrays["map_layers"] = np.array(layers, dtype=str)
+    arrays["map_ids"] = np.array(ids, dtype=str)
+    arrays["map_wkb_offsets"] = np.concatenate([[0], np.cumsum([len(b) for b in blobs])]).astype(np.int64)
+    arrays["map_wkb"] = np.frombuffer(b"".join(blobs), np.uint8)
+    if record.get("reference") is not None:
+        arrays["reference"] = np.asarray(record["reference"], np.float64)
+        arrays["reference_protocol"] = np.array(reference_protocol or "")
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)  # type: ignore[arg-type]  # numpy types the keyword allow_pickle, not the arrays
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(buffer.getvalue())
+    os.replace(tmp, path)
+    return path
+
+
+def read_scene_file(path, token: str | None = None) -> dict:
+    """The raw scene record of a file written by :func:`write_scene_file`.
+
+    Raises:
+        DatasetError: naming the file (and token) for a file that is not a scene file, of another format
+            version, or of another token.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise DatasetError(f"not a readable PDMS scene file ({exc})", path=str(path), token=token) from None
+    if str(data.get("format", "")) != FORMAT or int(data.get("version", -1)) != VERSION:
+        raise DatasetError(f"not a {FORMAT} v{VERSION} file", path=str(path), token=token)
+    if token is not None and str(data["token"]) != token:
+        raise DatasetError(f"the file holds scene {str(data['token'])!r}", path=str(path), token=token)
+    offsets = data["agent_offsets"]
+    agents = []
+    for k in range(len(offsets) - 1):
+        rows = slice(int(offsets[k]), int(offsets[k + 1]))
+        frame = {}
+        for name in AGENT_FIELDS:
+            values = data[f"agents_{name}"][rows]
+            frame[name] = values.astype(object) if name in _TEXT_FIELDS else values
+        agents.append(frame)
+    wkb, cuts = data["map_wkb"].tobytes(), data["map_wkb_offsets"]
+    geoms = shapely.from_wkb([wkb[cuts[i]:cuts[i + 1]] for i in range(len(cuts) - 1)])
+    polygons: dict[str, dict] = {}
+    for layer, pid, geom in zip(data["map_layers"], data["map_ids"], geoms, strict=True):
+        polygons.setdefault(str(layer), {})[str(pid)] = geom
+    limit = float(data["speed_limit_mps"])
+    return {"token": str(data["token"]), "initial_state": data["initial_state"], "agents": agents,
+            "map_polygons": polygons, "route_lane_ids": [str(i) for i in data["route_lane_ids"]],
+            "centerline": data["centerline"], "reference": data.get("reference"),
+            "speed_limit_mps": None if np.isnan(limit) else limit}
