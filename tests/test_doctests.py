@@ -1,4 +1,4 @@
-"""The examples in the docstrings of ``vatools.metrics`` and ``vatools.dpvo_bridge`` run and print what they say."""
+"""The docstring examples of ``vatools.metrics``, ``vatools.dpvo_bridge`` and the UTM projection run as written."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def _modules(package: str) -> list[str]:
     return [package, *(info.name for info in pkgutil.walk_packages(root.__path__, prefix=f"{package}."))]
 
 
-MODULES = _modules("vatools.metrics") + _modules("vatools.dpvo_bridge")
+MODULES = _modules("vatools.metrics") + _modules("vatools.dpvo_bridge") + ["vatools.loaders.utm"]
 
 
 @pytest.mark.parametrize("name", MODULES)
