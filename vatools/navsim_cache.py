@@ -11,6 +11,7 @@ without a scene, the PDMS protocol the references were computed under). Work run
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,8 +36,15 @@ class CacheReport:
     not_eligible: list[str] = field(default_factory=list)
 
 
+#: loaders of running builds, inherited by forked workers (a job names its loader instead of carrying it: a
+#: NAVSIM loader holds every frame of its split, which should not be pickled once per chunk)
+_LOADERS: dict[int, object] = {}
+
+
 def _build_chunk(job) -> tuple[int, int, list[str]]:
     loader, tokens, out, protocol = job
+    if isinstance(loader, int):
+        loader = _LOADERS[loader]
     config = protocols.load("pdms", protocol)
     written, reused, not_eligible = 0, 0, []
     for token in tokens:
@@ -70,18 +78,23 @@ def build_scene_cache(loader, out=None, *, protocol: str = pdms.DEFAULT_PROTOCOL
     tokens = list(tokens) if tokens is not None else loader.tokens()
     runner = get_executor(executor, workers=workers)
     report = CacheReport(out)
+    inherited = runner.name == "serial" or (runner.name == "local" and "fork" in mp.get_all_start_methods())
+    key = id(loader)
+    _LOADERS[key] = loader
+    job_loader = key if inherited else loader
     try:
         chunks = [tokens[i:i + CHUNK] for i in range(0, len(tokens), CHUNK)]
         per_group = 2 * max(1, int(getattr(runner, "workers", 1) or 1))    # a progress step every few chunks
         groups = [chunks[i:i + per_group] for i in range(0, len(chunks), per_group)]
         for group in progress(groups, desc=f"navsim cache ({CHUNK} tokens a chunk)", unit="group"):
-            for written, reused, not_eligible in runner.map(_build_chunk, [(loader, c, out, protocol)
+            for written, reused, not_eligible in runner.map(_build_chunk, [(job_loader, c, out, protocol)
                                                                             for c in group]):
                 report.written += written
                 report.reused += reused
                 report.not_eligible += not_eligible
     finally:
         runner.close()
+        _LOADERS.pop(key, None)
     manifest = {"format": "vatools-pdms-scene-cache", "version": 1, "dataset": loader.name, "split": loader.split,
                 "num_tokens": len(tokens), "num_scenes": len(tokens) - len(report.not_eligible),
                 "not_eligible": sorted(report.not_eligible),
