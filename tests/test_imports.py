@@ -20,6 +20,27 @@ def test_planning_metrics_import_no_heavy_dependencies(module):
         assert heavy not in mods, f"importing {module} imported {heavy}"
 
 
+def test_the_leaves_export_their_main_functions_lazily():
+    # importing one export loads only its module: planning does not pull PDMS, FID or the alignment code
+    mods = imported_after("from vatools.metrics import open_loop_metrics")
+    assert "vatools.metrics.planning" in mods
+    assert not {"vatools.metrics.pdms", "vatools.metrics.frechet", "vatools.dpvo_bridge"} & mods
+    mods = imported_after("from vatools.dpvo_bridge import umeyama")
+    assert "vatools.dpvo_bridge.align" in mods and "vatools.dpvo_bridge.consistency" not in mods
+    import vatools.dpvo_bridge as bridge
+    import vatools.metrics as metrics
+    from vatools.dpvo_bridge.align import umeyama
+    from vatools.metrics.planning import open_loop_metrics
+
+    assert metrics.open_loop_metrics is open_loop_metrics and bridge.umeyama is umeyama
+    assert metrics.pdms.score_scene is not None and "kid" in dir(metrics)
+    for package in (metrics, bridge):
+        for name in package.__all__:
+            assert getattr(package, name) is not None
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = metrics.nope
+
+
 def test_namespaced_packages_only():
     mods = imported_after("import vatools.metrics, vatools.loaders, vatools.dpvo_bridge")
     assert {"vatools.metrics", "vatools.loaders", "vatools.dpvo_bridge"} <= mods
