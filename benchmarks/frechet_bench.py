@@ -1,48 +1,104 @@
-"""Our Fréchet distance vs the scipy sqrtm formula (pytorch-fid's), d = 2048, n = 5,000 per set, one run.
+"""Fréchet distance, d = 2048, n = 5,000 per set: vatools vs pytorch-fid's and torchmetrics' own functions.
 
-    python benchmarks/frechet_bench.py [--n 5000] [--d 2048]
+    python benchmarks/frechet_bench.py [--n 5000] [--d 2048] [--repeats 3]
 
-Prints both times, the speed ratio and the relative difference of the values (target: >= 5x, <= 1e-6).
+Peers, each its own code where it installs (skipped with the reason where it does not):
+  pytorch-fid  ``pytorch_fid.fid_score.calculate_frechet_distance`` (scipy ``sqrtm`` of Σ1 Σ2). Its modules
+               import torchvision for the image loader and the Inception network only; where torchvision is
+               absent (its wheels pull the CUDA build of torch) a stand-in whose every attribute is an empty
+               class lets the pure numpy/scipy function import.
+  torchmetrics ``torchmetrics.image.fid._compute_fid`` on float64 tensors (``eigvals`` of Σ1 Σ2), the path
+               ``FrechetInceptionDistance.compute`` takes.
+Install them with ``pip install --no-deps pytorch-fid torchmetrics lightning-utilities`` beside torch.
+
+Two covariance spectra: features with a decaying spectrum on an orthogonal basis (condition number ~1e4,
+like pooled CNN features) and the same on a random Gaussian basis (condition number ~3e9, whose product
+Σ1 Σ2 sits near 1/ε, where vatools switches to the slower singular-value path). Interleaved runs, each
+timed call in its own forked process right after an untimed one of the same case (see ``_compare.compare``),
+medians of ``--repeats`` with min-max and CPU time; values compared with the 1e-6 goal.
 """
 
 import argparse
-import time
+import sys
+import types
 
 import numpy as np
-import scipy.linalg
+from _compare import compare, describe, threads_note
 
 from vatools.metrics.frechet import frechet_distance_from_moments
 
 
-def scipy_formula(mu1, s1, mu2, s2):
-    diff = mu1 - mu2
-    covmean = scipy.linalg.sqrtm(s1 @ s2)
-    if not np.isfinite(covmean).all():
-        offset = np.eye(len(s1)) * 1e-6
-        covmean = scipy.linalg.sqrtm((s1 + offset) @ (s2 + offset))
-    return float(diff @ diff + np.trace(s1) + np.trace(s2) - 2 * np.trace(covmean.real))
+class _StandIn(types.ModuleType):
+    """Any attribute is another stand-in module; called or subclassed it acts as an empty class."""
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return type(name, (), {}) if name[:1].isupper() else _StandIn(f"{self.__name__}.{name}")
+
+
+def peers():
+    found, skipped = {}, {}
+    try:
+        import torch
+        from torchmetrics.image.fid import _compute_fid
+
+        def torchmetrics_fid(m1, s1, m2, s2):
+            t = [torch.from_numpy(a) for a in (m1, s1, m2, s2)]
+            return float(_compute_fid(*t))
+        found["torchmetrics"] = torchmetrics_fid
+    except ImportError as e:
+        skipped["torchmetrics"] = str(e)
+    try:
+        try:
+            import torchvision  # noqa: F401
+        except ImportError:
+            sys.modules["torchvision"] = _StandIn("torchvision")
+            sys.modules["torchvision.transforms"] = _StandIn("torchvision.transforms")
+        from pytorch_fid.fid_score import calculate_frechet_distance
+        for name in ("torchvision", "torchvision.transforms"):   # the stand-in served the import only
+            if isinstance(sys.modules.get(name), _StandIn):
+                del sys.modules[name]
+        found["pytorch-fid"] = lambda m1, s1, m2, s2: float(calculate_frechet_distance(m1, s1, m2, s2))
+    except ImportError as e:
+        skipped["pytorch-fid"] = str(e)
+    return found, skipped
+
+
+def moments(n, d, orthogonal, seed=0):
+    rng = np.random.default_rng(seed)
+    basis = rng.normal(size=(d, d)) / np.sqrt(d)
+    if orthogonal:
+        basis = np.linalg.qr(basis)[0]
+    scales = 1.0 / np.arange(1, d + 1) ** 0.5
+    x = (rng.normal(size=(n, d)) * scales) @ basis
+    y = (rng.normal(size=(n, d)) * scales * 1.05) @ basis + 0.01
+    return x.mean(0), np.cov(x, rowvar=False), y.mean(0), np.cov(y, rowvar=False)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=5000)
     ap.add_argument("--d", type=int, default=2048)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    rng = np.random.default_rng(0)
-    # features with a realistic, decaying spectrum (ReLU-pooled CNN features are strongly correlated)
-    basis = rng.normal(size=(args.d, args.d)) / np.sqrt(args.d)
-    scales = 1.0 / np.arange(1, args.d + 1) ** 0.5
-    x = (rng.normal(size=(args.n, args.d)) * scales) @ basis
-    y = (rng.normal(size=(args.n, args.d)) * scales * 1.05) @ basis + 0.01
-    mu1, s1, mu2, s2 = x.mean(0), np.cov(x, rowvar=False), y.mean(0), np.cov(y, rowvar=False)
-    t0 = time.perf_counter()
-    ours = frechet_distance_from_moments(mu1, s1, mu2, s2)
-    t_ours = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    ref = scipy_formula(mu1, s1, mu2, s2)
-    t_ref = time.perf_counter() - t0
-    print(f"d = {args.d}, n = {args.n}: ours {t_ours:.2f} s, scipy sqrtm {t_ref:.2f} s, ratio {t_ref / t_ours:.1f}x; "
-          f"values {ours:.9g} vs {ref:.9g} (relative difference {abs(ours - ref) / abs(ref):.1e})")
+    found, skipped = peers()
+    print(f"Fréchet distance, d = {args.d}, n = {args.n}; {threads_note()}")
+    for name, why in skipped.items():
+        print(f"  {name}: skipped ({why})")
+    for label, orthogonal in (("condition ~1e4", True), ("condition ~3e9", False)):
+        m = moments(args.n, args.d, orthogonal)
+        cases = {"vatools": lambda m=m: frechet_distance_from_moments(*m)}
+        cases.update({name: (lambda fn=fn, m=m: fn(*m)) for name, fn in found.items()})
+        res = compare(cases, repeats=args.repeats, isolate=True)
+        ours = res["vatools"]
+        print(f"  {label}: vatools {describe(ours)}, value {ours['value']:.10g}")
+        for name in found:
+            r = res[name]
+            rel = abs(r["value"] - ours["value"]) / abs(ours["value"])
+            print(f"    {name:12s} {describe(r)}: vatools is {r['median'] / ours['median']:.1f}x faster "
+                  f"(CPU {r['cpu_median'] / ours['cpu_median']:.1f}x); value {r['value']:.10g}, relative "
+                  f"difference {rel:.1e}")
 
 
 if __name__ == "__main__":

@@ -7,8 +7,10 @@ proper rotation (det R = +1: a mirrored estimate is never forgiven by a reflecti
 
 - D = 2: closed form. Centre both sets, ``a = Σ w x̃·ỹ``, ``b = Σ w x̃ × ỹ``; ``θ = atan2(b, a)``,
   ``s = hypot(a, b) / Σ w ‖x̃‖²``, ``t = ȳ − s R x̄``.
-- D = 3: SVD of the weighted cross-covariance ``Σ w ỹ x̃ᵀ = U D Vᵀ``, ``R = U S Vᵀ`` with
-  ``S = diag(1, 1, sign(det U det V))``, ``s = tr(D S) / Σ w ‖x̃‖²``.
+- D = 3: SVD of the weighted cross-covariance ``C = Σ w ỹ x̃ᵀ = U D Vᵀ``, ``R = U S Vᵀ`` with
+  ``S = diag(1, 1, sign(det U det V))``, ``s = tr(D S) / Σ w ‖x̃‖²``. The SVD is computed for the whole
+  batch at once without LAPACK's per-matrix calls (:func:`proper_rotation_3d`): cyclic Jacobi on ``CᵀC``
+  gives V, Gram-Schmidt on ``C V`` gives a proper U, and the sign of the smallest singular value carries S.
 
 Degenerate inputs have a defined outcome, reported in ``flags`` (an :class:`AlignFlag` bit set per batch
 element) instead of an exception; tolerances are relative to the data's own magnitude:
@@ -90,6 +92,7 @@ class UmeyamaResult(NamedTuple):
 
 
 def _prepare(src, dst, weights):
+    """Checked float64 inputs, the weights, the used-point mask and whether every point is used."""
     src = np.asarray(src, np.float64)
     dst = np.asarray(dst, np.float64)
     if src.shape != dst.shape:
@@ -100,13 +103,18 @@ def _prepare(src, dst, weights):
         raise AlignmentError("no points to align (T = 0)")
     if weights is None:
         w = np.ones(src.shape[:-1])
+        used, all_used = None, True
     else:
         w = np.asarray(weights, np.float64)
         if w.shape != src.shape[:-1]:
             raise AlignmentError(f"weights {w.shape} must have shape {src.shape[:-1]}")
         if (w < 0).any() or not np.isfinite(w).all():
             raise AlignmentError("weights must be finite and non-negative")
-    used = w > 0
+        used = w > 0
+        all_used = bool(used.all())
+    if np.isfinite(src).all() and np.isfinite(dst).all():   # the common case: one pass, no copies
+        return src, dst, w, used, all_used
+    used = np.ones(w.shape, bool) if used is None else used
     bad = ~(np.isfinite(src).all(-1) & np.isfinite(dst).all(-1)) & used
     if bad.any():
         idx = np.argwhere(bad)[0]
@@ -116,15 +124,33 @@ def _prepare(src, dst, weights):
     # zero out unused points so that NaN filler never reaches a sum
     src = np.where(used[..., None], src, 0.0)
     dst = np.where(used[..., None], dst, 0.0)
-    return src, dst, w, used
+    return src, dst, w, used, all_used
+
+
+def _wsum(w, x):
+    """``Σ_t w_t x_t`` over the points: ``(..., T)``, ``(..., T, D)`` -> ``(..., D)``; ``w=None``: unweighted."""
+    return np.einsum("...td->...d", x) if w is None else (w[..., None, :] @ x)[..., 0, :]
+
+
+def _wdot(w, x, y):
+    """``Σ_t w_t x_t · y_t``: ``(..., T, D)`` pairs -> ``(...)``; ``w=None``: unweighted."""
+    return np.einsum("...td,...td->...", x, y) if w is None else np.einsum("...t,...td,...td->...", w, x, y)
 
 
 def _spread_degenerate(centred, w, raw, used):
-    """Whether the weighted spread is zero relative to the data's magnitude."""
-    spread = (w * (centred ** 2).sum(-1)).sum(-1)
-    scale = np.where(used, np.abs(raw).max(-1), 0.0).max(-1)
-    n = used.sum(-1)
-    return spread <= n * (REL_TOL * scale) ** 2, spread
+    """The weighted spread ``Σ w ‖x̃‖²`` and whether it is 0 relative to the data's magnitude.
+
+    The magnitude is the largest norm among the used points: a spread at or below ``n (1e-12 · max ‖x‖)²``
+    is round-off of the centring, not motion.
+    """
+    spread = _wdot(w, centred, centred)
+    norm2 = np.einsum("...td,...td->...t", raw, raw)
+    if used is None:
+        n = raw.shape[-2]
+    else:
+        norm2 = np.where(used, norm2, 0.0)
+        n = used.sum(-1)
+    return spread <= n * REL_TOL ** 2 * norm2.max(-1), spread
 
 
 def umeyama(src, dst, *, with_scale: bool = True, weights=None) -> UmeyamaResult:
@@ -141,71 +167,208 @@ def umeyama(src, dst, *, with_scale: bool = True, weights=None) -> UmeyamaResult
     return _fit(src, dst, Alignment.SIM if with_scale else Alignment.SE, weights)
 
 
+# 3-vectors below are lists of three contiguous (n,) component arrays: numpy reduces tiny trailing axes slowly
+
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _cross(u, v):
+    return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+
+
+def _normalise(v, fallback):
+    """``v / ‖v‖``, or ``fallback()`` (a unit 3-vector, computed only when needed) where ``v`` vanishes."""
+    n = np.sqrt(_dot(v, v))
+    ok = n > 0
+    if ok.all():
+        inv = 1.0 / n
+        return [vi * inv for vi in v]
+    inv = 1.0 / np.where(ok, n, 1.0)
+    return [np.where(ok, vi * inv, fi) for vi, fi in zip(v, fallback(), strict=True)]
+
+
+def _any_orthogonal(u):
+    """A unit vector orthogonal to unit ``u``: the axis least aligned with it, made orthogonal."""
+    k = np.argmin(np.abs(np.stack(u)), 0)
+    e = [(k == i).astype(np.float64) for i in range(3)]
+    ue = _dot(u, e)
+    return _normalise([ei - ue * ui for ei, ui in zip(e, u, strict=True)], lambda: e)
+
+
+def _jacobi_eigen_sym3(a, max_sweeps: int = 8):
+    """Eigenvalues and eigenvectors of symmetric 3×3 matrices given as entries ``a[i][j]`` (``(n,)`` arrays).
+
+    Returns the three eigenvalues and the three eigenvectors (each a 3-vector of component arrays).
+
+    Cyclic Jacobi, vectorised over the batch: each rotation zeroes one off-diagonal entry (the rotation
+    angle from ``t = 2 a_pq sign(d) / (|d| + √(d² + 4 a_pq²))``, ``d = a_qq − a_pp``, which cannot
+    overflow or divide by 0). Convergence is quadratic: 4 sweeps take the off-diagonal mass of random
+    matrices below 1e-20 of the diagonal; sweeps stop after ``max_sweeps`` or once every matrix is below
+    ``1e-3 ε`` of its scale, where another rotation would change no entry by more than round-off.
+    """
+    shape = a[0][0].shape
+    a = [list(row) for row in a]
+    V = [[np.full(shape, float(i == j)) for j in range(3)] for i in range(3)]
+    zero = np.zeros(shape)
+    tiny = np.finfo(np.float64).tiny
+    scale = np.abs(a[0][0]) + np.abs(a[1][1]) + np.abs(a[2][2])
+    for sweep in range(max_sweeps):
+        for p, q, r in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+            apq, app, aqq = a[p][q], a[p][p], a[q][q]
+            d = aqq - app
+            apq2 = apq + apq
+            den = np.abs(d) + np.sqrt(d * d + apq2 * apq2) + tiny     # tiny: apq = d = 0 gives t = 0
+            t = apq2 * np.copysign(1.0, d) / den
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            tapq = t * apq
+            a[p][p], a[q][q] = app - tapq, aqq + tapq
+            a[p][q] = a[q][p] = zero
+            arp, arq = a[r][p], a[r][q]
+            a[r][p] = a[p][r] = c * arp - s * arq
+            a[r][q] = a[q][r] = s * arp + c * arq
+            for i in range(3):
+                vip, viq = V[i][p], V[i][q]
+                V[i][p], V[i][q] = c * vip - s * viq, s * vip + c * viq
+        if sweep >= 2:
+            off = np.abs(a[0][1]) + np.abs(a[0][2]) + np.abs(a[1][2])
+            if (off <= 1e-3 * np.finfo(np.float64).eps * scale).all():
+                break
+    return [a[0][0], a[1][1], a[2][2]], [[V[0][j], V[1][j], V[2][j]] for j in range(3)]
+
+
+def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation ``R`` maximising ``tr(Rᵀ C)`` over SO(3) and that maximum, for ``(..., 3, 3)`` matrices.
+
+    Equal to Umeyama's ``R = U S Vᵀ`` and ``tr(D S)`` for ``C = U D Vᵀ`` (to ~1e-13 on random matrices; where
+    singular values coincide — collinear points — any maximiser is as good, and this may pick another one
+    than LAPACK). V holds the eigenvectors of ``CᵀC`` sorted by eigenvalue; ``B = C V`` has orthogonal columns
+    ``d_i u_i`` (made orthogonal to ε by one-sided Jacobi); U comes from Gram-Schmidt on the two largest and
+    ``u3 = u1 × u2``, so U is proper and
+    ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns (rank-deficient C) get any orthogonal completion.
+    """
+    C = np.asarray(C, np.float64)
+    batch = C.shape[:-2]
+    c = np.moveaxis(C.reshape(-1, 3, 3), 0, -1).copy()        # (3, 3, n): contiguous entries
+    K = [[None] * 3 for _ in range(3)]
+    for i in range(3):
+        for j in range(i, 3):
+            K[i][j] = K[j][i] = c[0, i] * c[0, j] + c[1, i] * c[1, j] + c[2, i] * c[2, j]
+    lam, vec = _jacobi_eigen_sym3(K, max_sweeps=3)
+    # CᵀC squares C's condition number; one-sided Jacobi on B = C V (rotating pairs of columns of B, and of V
+    # with them, until the columns are orthogonal) brings V to the accuracy of C's own terms. From the two-sided
+    # start one sweep usually suffices; sweeps go on until every pair was orthogonal to 8ε (the round-off of
+    # the dot product itself) before its rotation.
+    B = [[c[r, 0] * v[0] + c[r, 1] * v[1] + c[r, 2] * v[2] for r in range(3)] for v in vec]
+    tiny, eps = np.finfo(np.float64).tiny, np.finfo(np.float64).eps
+    for _ in range(6):
+        orthogonal = True
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            alpha, beta, gamma = _dot(B[p], B[p]), _dot(B[q], B[q]), _dot(B[p], B[q])
+            # orthogonal to round-off, or one column is round-off itself (rank-deficient C: any angle will do)
+            orthogonal &= bool(((np.abs(gamma) <= 8 * eps * np.sqrt(alpha * beta))
+                                | (np.minimum(alpha, beta) <= 64 * eps * eps * np.maximum(alpha, beta))).all())
+            d = beta - alpha
+            g2 = gamma + gamma
+            t = g2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + g2 * g2) + tiny)
+            cs = 1.0 / np.sqrt(t * t + 1.0)
+            sn = t * cs
+            for M in (B, vec):
+                mp, mq = M[p], M[q]
+                M[p] = [cs * x - sn * y for x, y in zip(mp, mq, strict=True)]
+                M[q] = [sn * x + cs * y for x, y in zip(mp, mq, strict=True)]
+        if orthogonal:
+            break
+    lam = [_dot(b, b) for b in B]
+    # sort the eigenpairs by decreasing eigenvalue: three compare-and-swaps
+    for i, j in ((0, 1), (1, 2), (0, 1)):
+        swap = lam[i] < lam[j]
+        lam[i], lam[j] = np.where(swap, lam[j], lam[i]), np.where(swap, lam[i], lam[j])
+        for M in (vec, B):
+            M[i], M[j] = ([np.where(swap, y, x) for x, y in zip(M[i], M[j], strict=True)],
+                          [np.where(swap, x, y) for x, y in zip(M[i], M[j], strict=True)])
+    v1, v2, v3 = vec
+    b1, b2, b3 = B
+    u1 = _normalise(b1, lambda: [np.ones(c.shape[-1]), np.zeros(c.shape[-1]), np.zeros(c.shape[-1])])
+    u1b2 = _dot(u1, b2)
+    u2 = _normalise([b2[i] - u1b2 * u1[i] for i in range(3)], lambda: _any_orthogonal(u1))
+    u3 = _cross(u1, u2)
+    proper = np.sign(_dot(v1, _cross(v2, v3)))             # det V = ±1: use -v3 where V is a reflection
+    proper[proper == 0] = 1.0
+    u3p = [proper * x for x in u3]
+    R = np.empty((3, 3, c.shape[-1]))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = u1[i] * v1[j] + u2[i] * v2[j] + u3p[i] * v3[j]
+    R = np.moveaxis(R, -1, 0)
+    trace = _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
+    return R.reshape(*batch, 3, 3), trace.reshape(batch)
+
+
 def _rotation_2d(theta):
     c, s = np.cos(theta), np.sin(theta)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
-    src, dst, w, used = _prepare(src, dst, weights)
+    src, dst, w, used, all_used = _prepare(src, dst, weights)
+    ww = None if weights is None else w      # None selects the unweighted (faster) sums
     D = src.shape[-1]
     batch = src.shape[:-2]
-    n = used.sum(-1)
+    n = used.sum(-1) if used is not None else np.full(batch, src.shape[-2])
     W = w.sum(-1)
     flags = np.zeros(batch, np.int64)
-    eye = np.broadcast_to(np.eye(D), (*batch, D, D)).copy()
+    eye = np.broadcast_to(np.eye(D), (*batch, D, D))
     s = np.ones(batch)
     t = np.zeros((*batch, D))
     R = eye
     too_few = n < MIN_POINTS[alignment]
     flags |= np.where(too_few, int(AlignFlag.TOO_FEW_POINTS), 0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        W_safe = np.where(W > 0, W, 1.0)
-        mu_x = (w[..., None] * src).sum(-2) / W_safe[..., None]
-        mu_y = (w[..., None] * dst).sum(-2) / W_safe[..., None]
+        W_safe = np.where(W > 0, W, 1.0)[..., None]
+        mu_x = _wsum(ww, src) / W_safe
+        mu_y = _wsum(ww, dst) / W_safe
         anchored = alignment in (Alignment.SCALE_ONLY, Alignment.ORIGIN_SIM)
+        # unused points keep their (zeroed) coordinates: every sum below is weighted, so they add nothing
         xc = src if anchored else src - mu_x[..., None, :]
         yc = dst if anchored else dst - mu_y[..., None, :]
-        xc = np.where(used[..., None], xc, 0.0)
-        yc = np.where(used[..., None], yc, 0.0)
-        est_deg, sx = _spread_degenerate(xc, w, src, used)
-        ref_deg, _ = _spread_degenerate(yc, w, dst, used)
+        if not all_used:
+            xc = np.where(used[..., None], xc, 0.0)
+            yc = np.where(used[..., None], yc, 0.0)
+        est_deg, sx = _spread_degenerate(xc, ww, src, used)
+        ref_deg, _ = _spread_degenerate(yc, ww, dst, used)
         if alignment == Alignment.NONE:
             pass
         elif alignment == Alignment.TRANSLATION:
             t = mu_y - mu_x
         elif alignment == Alignment.SCALE_ONLY:
-            s = np.maximum(0.0, (w[..., None] * xc * yc).sum((-1, -2)) / np.where(sx > 0, sx, 1.0))
+            s = np.maximum(0.0, _wdot(ww, xc, yc) / np.where(sx > 0, sx, 1.0))
         else:
             if D == 2:
-                a = (w * (xc * yc).sum(-1)).sum(-1)
-                b = (w * (xc[..., 0] * yc[..., 1] - xc[..., 1] * yc[..., 0])).sum(-1)
+                a = _wdot(ww, xc, yc)
+                b = _wsum(ww, xc[..., 0:1] * yc[..., 1:2] - xc[..., 1:2] * yc[..., 0:1])[..., 0]
                 R = _rotation_2d(np.arctan2(b, a))
                 trace = np.hypot(a, b)
             else:
-                cov = np.einsum("...t,...ti,...tj->...ij", w, yc, xc)
-                U, d, Vt = np.linalg.svd(cov)
-                sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
-                sign = np.where(sign == 0, 1.0, sign)
-                S = np.ones((*batch, D))
-                S[..., -1] = sign
-                R = np.einsum("...ij,...j,...jk->...ik", U, S, Vt)
-                trace = (d * S).sum(-1)
+                wy = yc if ww is None else yc * ww[..., None]
+                R, trace = proper_rotation_3d(np.ascontiguousarray(np.swapaxes(wy, -1, -2)) @ xc)
             if alignment in (Alignment.SIM, Alignment.ORIGIN_SIM):
                 s = trace / np.where(sx > 0, sx, 1.0)
             if alignment in (Alignment.SE, Alignment.SIM):
-                t = mu_y - s[..., None] * np.einsum("...ij,...j->...i", R, mu_x)
-        if alignment in (Alignment.SIM, Alignment.ORIGIN_SIM, Alignment.SCALE_ONLY):
+                t = mu_y - s[..., None] * (R @ mu_x[..., None])[..., 0]
+        if alignment in (Alignment.SIM, Alignment.ORIGIN_SIM, Alignment.SCALE_ONLY) and est_deg.any():
             # no motion in the estimate: the infimum of the objective is at s -> 0, t = mean(dst)
             s = np.where(est_deg, 0.0, s)
             R = np.where(est_deg[..., None, None], eye, R)
             t = np.where(est_deg[..., None], mu_y if alignment == Alignment.SIM else 0.0, t)
         flags |= np.where(est_deg & ~too_few, int(AlignFlag.ESTIMATE_DEGENERATE), 0)
         flags |= np.where(ref_deg & ~too_few, int(AlignFlag.REFERENCE_DEGENERATE), 0)
-    s = np.where(too_few, np.nan, s)
-    R = np.where(too_few[..., None, None], np.nan, R)
-    t = np.where(too_few[..., None], np.nan, t)
-    return UmeyamaResult(s, R, t, flags)
+    if too_few.any():
+        s = np.where(too_few, np.nan, s)
+        R = np.where(too_few[..., None, None], np.nan, R)
+        t = np.where(too_few[..., None], np.nan, t)
+    return UmeyamaResult(np.asarray(s, np.float64), np.array(R, np.float64), np.asarray(t, np.float64), flags)
 
 
 def fit(src, dst, alignment="sim", *, weights=None) -> UmeyamaResult:

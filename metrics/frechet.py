@@ -6,9 +6,13 @@ moment ``M2 = Σ (x - mean)(x - mean)ᵀ``. Batches and shards merge with the pa
 squares cancel. The covariance is ``M2 / (n - 1)`` (unbiased, as numpy's ``np.cov`` and pytorch-fid).
 
 Fréchet distance between N(μ1, Σ1) and N(μ2, Σ2):
-``‖μ1 - μ2‖² + tr Σ1 + tr Σ2 - 2 tr (Σ1^½ Σ2 Σ1^½)^½``. The trace term is computed with symmetric
-eigendecompositions only (``Σ1^½`` by ``eigh``, then the eigenvalues of the symmetric PSD matrix
-``Σ1^½ Σ2 Σ1^½``), clipping round-off negatives at 0 — no complex ``sqrtm``, no ``eps`` retry.
+``‖μ1 - μ2‖² + tr Σ1 + tr Σ2 - 2 tr (Σ1^½ Σ2 Σ1^½)^½``. The trace term is the nuclear norm ‖F2ᵀ F1‖_*
+for any factors ``Σi = Fi Fiᵀ``: the eigenvalues of ``Σ1^½ Σ2 Σ1^½`` are those of ``Σ1 Σ2 = F1 F1ᵀ F2 F2ᵀ``,
+which are those of ``(F2ᵀ F1)ᵀ (F2ᵀ F1)``, the squared singular values of ``F2ᵀ F1``. No complex ``sqrtm``, no
+``eps`` retry, no square root of a matrix (see :func:`trace_sqrt_product`).
+
+Threads: every step is one LAPACK/BLAS call on the whole matrix, run on the BLAS library's thread pool
+(OpenBLAS in numpy's wheels: ``OPENBLAS_NUM_THREADS``, else one thread per core); nothing here spawns threads.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import os
 import warnings
 
 import numpy as np
+import scipy.linalg
 
 from .errors import MetricError, ProtocolMismatchError
 
@@ -207,9 +212,57 @@ def check_same_protocol(a: GaussianStats, b: GaussianStats, action: str) -> None
                                     "protocol and one set of weights")
 
 
-def _sqrt_psd(sigma: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh((sigma + sigma.T) / 2)
-    return (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
+def _factor(sigma: np.ndarray) -> tuple[np.ndarray, bool]:
+    """A factor ``F`` with ``F Fᵀ = sigma``, and whether it is the (lower-triangular) Cholesky factor.
+
+    Only the lower triangle of ``sigma`` is read (what LAPACK's Cholesky and symmetric eigensolvers do), so an
+    input symmetric up to round-off needs no symmetrising copy. A positive definite covariance gets its
+    Cholesky factor. A singular one (n <= d samples, constant
+    features) has none; it gets ``V_r diag(√w_r)`` over the eigenvalues above the round-off floor
+    ``d · ε · max w`` (``d × r``): the eigenvalues below it are indistinguishable from 0, and keeping their
+    noisy square roots (each ~1e-8 of the scale) is what biases the usual closed forms.
+    """
+    try:
+        return scipy.linalg.cholesky(sigma, lower=True, check_finite=False), True
+    except np.linalg.LinAlgError:
+        pass
+    w, v = np.linalg.eigh(sigma, UPLO="L")
+    keep = w > len(w) * np.finfo(np.float64).eps * max(w[-1], 0.0)
+    return v[:, keep] * np.sqrt(w[keep]), False
+
+
+def trace_sqrt_product(sigma1, sigma2) -> float:
+    """``tr (Σ1^½ Σ2 Σ1^½)^½`` for symmetric positive semi-definite ``Σ1``, ``Σ2``: the nuclear norm ‖F2ᵀ F1‖_*.
+
+    ``Fi`` is the Cholesky factor (the eigen-factor for a singular matrix, see :func:`_factor`). The singular
+    values ``σ`` of ``M = F2ᵀ F1`` come from the symmetric eigenvalues ``λ = σ²`` of ``MᵀM`` (values only, the
+    cheapest dense decomposition) when that is accurate: the computed eigenvalues lie within
+    ``δ = ε ‖MᵀM‖`` of the true ones (LAPACK Users' Guide's approximate error bound for symmetric
+    eigenvalues), so ``Σ √λ`` lies within ``Σ max(√(λ+δ) - √λ, √λ - √(λ-δ)⁺)`` of the truth. When that bound
+    exceeds ``1e-9`` of the sum (products with condition numbers beyond ~1e10, whose small eigenvalues are
+    round-off), the singular values of ``M`` itself are computed instead, 2-4× slower: each is accurate to
+    ``ε ‖M‖``, with no square roots of noise.
+    """
+    s1 = np.asarray(sigma1, np.float64)
+    s2 = np.asarray(sigma2, np.float64)
+    (f1, tri1), (f2, tri2) = _factor(s1), _factor(s2)
+    if f1.shape[1] == 0 or f2.shape[1] == 0:
+        return 0.0
+    if tri1 and tri2:   # both Cholesky: a triangular product and a symmetric rank-k update, half the flops
+        m = scipy.linalg.blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)
+        gram, upper = scipy.linalg.blas.dsyrk(1.0, m, trans=1, lower=0), True
+    else:
+        m = f2.T @ f1
+        gram, upper = (m.T @ m if m.shape[1] <= m.shape[0] else m @ m.T), False
+    lam = scipy.linalg.eigh(gram, lower=not upper, eigvals_only=True, check_finite=False, driver="evd")
+    lam = np.clip(lam, 0.0, None)
+    root = np.sqrt(lam)
+    total = float(root.sum())
+    delta = np.finfo(np.float64).eps * float(lam[-1])
+    bound = np.maximum(np.sqrt(lam + delta) - root, root - np.sqrt(np.clip(lam - delta, 0.0, None))).sum()
+    if bound <= 1e-9 * total:
+        return total
+    return float(scipy.linalg.svdvals(m, check_finite=False).sum())
 
 
 def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True) -> float:
@@ -225,12 +278,8 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True
     for name, value in (("mu1", mu1), ("sigma1", s1), ("mu2", mu2), ("sigma2", s2)):
         if not np.isfinite(value).all():
             raise MetricError(f"{name} holds non-finite values: statistics of broken features")
-    root1 = _sqrt_psd(s1)
-    inner = root1 @ s2 @ root1
-    eig = np.linalg.eigvalsh((inner + inner.T) / 2)
-    tr_sqrt = np.sqrt(np.clip(eig, 0.0, None)).sum()
     diff = mu1 - mu2
-    raw = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * tr_sqrt)
+    raw = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * trace_sqrt_product(s1, s2))
     return max(raw, 0.0) if clip else raw
 
 

@@ -158,3 +158,48 @@ def test_straight_line_and_reversed_track_need_the_origin_figure():
     assert consistency_error(reversed_track, ref, "origin_sim").per_sample[0] < 1e-9  # rotation by pi about 0
     # but with the heading fixed (scale only) the reversed track is caught
     assert consistency_error(reversed_track, ref, "scale_only").per_sample[0] > 10
+
+
+def _svd_recipe(C):
+    """Umeyama's (and evo's) rotation written out with LAPACK: R = U S Vᵀ, trace tr(D S)."""
+    U, d, Vt = np.linalg.svd(C)
+    S = np.ones(d.shape)
+    S[..., -1] = np.where(np.linalg.det(U) * np.linalg.det(Vt) < 0, -1.0, 1.0)
+    return np.einsum("...ij,...j,...jk->...ik", U, S, Vt), (d * S).sum(-1)
+
+
+@pytest.mark.parametrize("kind", ["random", "reflection", "planar", "rotation", "near_collinear"])
+def test_batched_3d_rotation_equals_the_svd_recipe(kind):
+    from vatools.dpvo_bridge.align import proper_rotation_3d
+
+    rng = np.random.default_rng(11)
+    C = rng.normal(size=(500, 3, 3))
+    if kind == "reflection":          # det C < 0 everywhere: S flips the smallest singular direction
+        C[np.linalg.det(C) > 0, :, 0] *= -1
+    elif kind == "planar":            # rank 2: points on a plane, d3 = 0
+        C = rng.normal(size=(500, 3, 2)) @ rng.normal(size=(500, 2, 3))
+    elif kind == "rotation":          # C itself a rotation: R = C, trace 3
+        C = np.stack([random_rotation(rng, 3) for _ in range(500)])
+    elif kind == "near_collinear":    # a road-like covariance: one direction dominates by 1e4
+        C = C * np.array([1e4, 1.0, 1e-2])[None, :, None]
+    R, trace = proper_rotation_3d(C)
+    R0, trace0 = _svd_recipe(C)
+    scale = np.abs(C).max((-1, -2))
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert np.allclose(np.swapaxes(R, -1, -2) @ R, np.eye(3), atol=1e-12)
+    assert np.all(np.abs(trace - trace0) <= 1e-12 * scale)
+    assert np.abs(R - R0).max() < (1e-9 if kind != "near_collinear" else 1e-6)
+
+
+def test_collinear_3d_rotation_is_a_maximiser():
+    # rank 1 (collinear points): the rotation about the line is free; any R reaching tr(D S) = d1 is optimal
+    from vatools.dpvo_bridge.align import proper_rotation_3d
+
+    rng = np.random.default_rng(12)
+    C = rng.normal(size=(200, 3, 1)) @ rng.normal(size=(200, 1, 3))
+    R, trace = proper_rotation_3d(C)
+    _, trace0 = _svd_recipe(C)
+    assert np.allclose(trace, trace0, rtol=1e-12)
+    assert np.allclose(np.einsum("nij,nij->n", R, C), trace0, rtol=1e-12)   # tr(Rᵀ C) reaches the maximum
+    R0, _ = proper_rotation_3d(np.zeros((1, 3, 3)))
+    assert np.array_equal(R0[0], np.eye(3))                                 # nothing to align: identity

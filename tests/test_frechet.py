@@ -108,3 +108,71 @@ def test_kid():
     kxx, kyy, kxy = k(xs, xs), k(ys, ys), k(xs, ys)
     expect = (kxx.sum() - np.trace(kxx) + kyy.sum() - np.trace(kyy)) / (m * (m - 1)) - 2 * kxy.mean()
     assert kid(xs, ys, subsets=1, subset_size=m)[0] == pytest.approx(expect, rel=1e-12)
+
+
+def _closed_form_eigh(s1, s2):
+    """The previous closed form: eigh square root of Σ1, then the square roots of the eigenvalues of Σ1^½ Σ2 Σ1^½."""
+    w, v = np.linalg.eigh(s1)
+    root = (v * np.sqrt(np.clip(w, 0, None))) @ v.T
+    return np.sqrt(np.clip(np.linalg.eigvalsh(root @ s2 @ root), 0, None)).sum()
+
+
+def _mp_trace_sqrt(x, y):
+    """tr (Σx^½ Σy^½ ...)^½ at 50 digits: the nuclear norm of Byᵀ Ax, with Ax = (x - mean)ᵀ / √(n-1) the exact
+    factor of the sample covariance (so rank-deficient cases need no square root of a singular matrix)."""
+    import mpmath
+
+    mpmath.mp.dps = 50
+
+    def factor(z):
+        n = len(z)
+        zm = mpmath.matrix([[mpmath.mpf(float(v)) for v in row] for row in z])
+        means = [sum(zm[i, j] for i in range(n)) / n for j in range(zm.cols)]
+        return mpmath.matrix([[(zm[i, j] - means[j]) / mpmath.sqrt(n - 1) for i in range(n)]
+                              for j in range(zm.cols)])
+    ax, by = factor(x), factor(y)
+    return float(sum(mpmath.svd_r(by.T * ax, compute_uv=False)))
+
+
+@pytest.mark.parametrize("n, d, scale", [
+    (2, 256, 1.0),     # rank 1 each: the closed form's 255 noisy eigenvalues each add ~1e-8
+    (20, 64, 1.0),     # rank 19 of 64
+    (30, 8, 1.0),      # full rank
+    (30, 8, 1e-6),     # full rank, three features 1e6 smaller: ill-conditioned (cond ~1e12)
+])
+def test_trace_term_against_50_digit_reference(n, d, scale):
+    from vatools.metrics.frechet import trace_sqrt_product
+
+    rng = np.random.default_rng(n * d)
+    x, y = rng.normal(size=(n, d)), rng.normal(size=(n, d)) * 1.3 + 0.5
+    x[:, :3] *= scale
+    y[:, :3] *= scale
+    exact = _mp_trace_sqrt(x, y)
+    ours = trace_sqrt_product(np.cov(x, rowvar=False), np.cov(y, rowvar=False))
+    assert abs(ours - exact) <= 1e-11 * max(exact, 1.0)
+    if n <= d:   # the fix: the closed form with eigenvalue square roots misses the rank-deficient cases by far more
+        closed_form = _closed_form_eigh(np.cov(x, rowvar=False), np.cov(y, rowvar=False))
+        assert abs(closed_form - exact) > 100 * abs(ours - exact)
+
+
+def test_rank_one_trace_term_is_the_inner_product():
+    # n = 2: Σx = u uᵀ and Σy = v vᵀ with u = (x1 - x0)/√2; Σx Σy = u (uᵀv) vᵀ has the one non-zero
+    # eigenvalue (uᵀv)², so the trace term is |uᵀv|
+    from vatools.metrics.frechet import trace_sqrt_product
+
+    rng = np.random.default_rng(7)
+    x, y = rng.normal(size=(2, 256)), rng.normal(size=(2, 256))
+    u, v = (x[1] - x[0]) / np.sqrt(2), (y[1] - y[0]) / np.sqrt(2)
+    ours = trace_sqrt_product(np.cov(x, rowvar=False), np.cov(y, rowvar=False))
+    assert ours == pytest.approx(abs(u @ v), rel=1e-12, abs=1e-12)
+
+
+def test_constant_features_and_zero_covariance():
+    from vatools.metrics.frechet import trace_sqrt_product
+
+    rng = np.random.default_rng(8)
+    x, y = rng.normal(size=(40, 6)), rng.normal(size=(40, 6))
+    x[:, 2] = 3.0                       # a constant feature: Σx singular, no Cholesky factor
+    s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
+    assert trace_sqrt_product(s1, s2) == pytest.approx(_mp_trace_sqrt(x, y), rel=1e-12)
+    assert trace_sqrt_product(np.zeros((6, 6)), s2) == 0.0   # all features constant: Σx = 0, no trace term
