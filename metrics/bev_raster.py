@@ -116,15 +116,27 @@ def ego_cells(style: str, xy: np.ndarray, heading: np.ndarray | None, rc: np.nda
         c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
         shift = g.bx / g.dx  # -499.5
         of, ol = rf + shift, rl + shift
-        rot_f = np.rint(c * of - s * ol - shift)
-        rot_l = np.rint(s * of + c * ol - shift)
-        fwd = np.trunc(x / g.dx + rot_f)
-        lat = np.trunc(y / g.dx + rot_l)
-        rows, cols = lat, fwd  # grid [left, forward]
+        # the anchor's float64 arithmetic, in place: (P, C) temporaries of a ~780-cell footprint dominate
+        fwd = c * of
+        fwd -= s * ol
+        fwd -= shift
+        np.rint(fwd, out=fwd)
+        fwd += x / g.dx
+        lat = s * of
+        lat += c * ol
+        lat -= shift
+        np.rint(lat, out=lat)
+        lat += y / g.dx
+        rows, cols = np.trunc(lat, out=lat), np.trunc(fwd, out=fwd)  # grid [left, forward]
     else:
         raise MetricError(f"unknown raster style {style!r}")
-    cells = np.stack([rows, cols], -1).astype(np.int64)
-    return np.clip(cells, 0, g.size - 1)
+    # int32 cells (the grids have at most 1,000 rows): half the memory traffic of int64 for the lookups
+    cells = np.empty((*rows.shape, 2), np.int32)
+    np.clip(rows, 0, g.size - 1, out=rows)
+    np.clip(cols, 0, g.size - 1, out=cols)
+    cells[..., 0] = rows
+    cells[..., 1] = cols
+    return cells
 
 
 def probe_cells(style: str, xy: np.ndarray, *, vad_point_probe_bug: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -337,6 +337,68 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bo
     return box, point
 
 
+@dataclass
+class _Checked:
+    """Validated inputs (see :func:`_check_inputs`), long enough for ``T`` steps."""
+
+    pred: np.ndarray
+    gt: np.ndarray
+    valid: np.ndarray
+    pred_yaw: np.ndarray | None
+    gt_yaw: np.ndarray | None
+    agent_boxes: np.ndarray      # (N, A, T+1, 5): x, y, yaw, length, width
+    category: np.ndarray
+    agent_valid: np.ndarray
+
+    @classmethod
+    def of(cls, pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T) -> _Checked:
+        pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid) = _check_inputs(
+            pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T)
+        size = np.broadcast_to(a_size[:, :, None, :], a_xy.shape)
+        boxes = np.concatenate([a_xy, a_yaw[..., None], size], -1)
+        return cls(pred, gt, valid, p_yaw, g_yaw, boxes, cat, a_valid)
+
+    def part(self, rows: slice, T: int) -> _Checked:
+        """Samples ``rows``, truncated to ``T`` steps."""
+        def cut(a, steps):
+            return None if a is None else a[rows, :steps]
+        return _Checked(cut(self.pred, T), cut(self.gt, T), cut(self.valid, T), cut(self.pred_yaw, T),
+                        cut(self.gt_yaw, T), self.agent_boxes[rows, :, :T + 1], self.category[rows],
+                        self.agent_valid[rows, :, :T + 1])
+
+
+def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
+    """Per-sample arrays of ``conv`` on checked inputs. ``cache`` holds the work presets share (agent
+    activity, headings, GT-pass collisions), keyed by the convention fields it depends on; pass one dict for
+    every preset scored on the same inputs."""
+    T = conv.num_steps
+
+    def shared(key, compute):
+        if key not in cache:
+            cache[key] = compute()
+        return cache[key]
+
+    active_key = ("active", conv.occupancy_classes, conv.agent_steps, T)
+    active = shared(active_key, lambda: _agent_active(conv, x.category, x.agent_valid))
+    heading_key = (conv.yaw_mode, conv.min_step_m, conv.short_step, T)
+    gt_xy = shared(("gt_xy", T), lambda: np.where(x.valid[..., None], x.gt, 0.0))
+    pred_heading, yaw_source = shared(("pred_heading", *heading_key), lambda: _headings(conv, x.pred, x.pred_yaw))
+    gt_heading, _ = shared(("gt_heading", *heading_key), lambda: _headings(conv, gt_xy, x.gt_yaw))
+    check = _exact_collisions if conv.collision_method == "exact" else _raster_collisions
+    geometry = (conv.collision_method, conv.raster_style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m,
+                active_key, heading_key)
+    box, point = shared(("pred_collisions", conv.vad_point_probe_bug, *geometry),
+                        lambda: check(conv, x.pred, pred_heading, x.agent_boxes, active))
+    gt_box = shared(("gt_collisions", *geometry),
+                    lambda: check(conv, gt_xy, gt_heading, x.agent_boxes, active, with_point=False)[0] & x.valid)
+    if conv.gt_masking:
+        box = box & ~gt_box
+        point = point & ~gt_box
+    l2 = shared(("l2", T), lambda: np.where(x.valid, np.sqrt(((x.pred - x.gt) ** 2).sum(-1)), np.nan))
+    return {"l2": l2, "box_collision": box & x.valid, "point_collision": point & x.valid, "gt_box_collision": gt_box,
+            "valid": x.valid, "yaw_source": yaw_source}
+
+
 def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
                        gt_yaw=None) -> tuple[dict, PlanningConventions]:
     """Per-sample ``(N, T)`` arrays of L2 and collisions under ``conventions``.
@@ -345,25 +407,42 @@ def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools
     conventions mask), ``gt_box_collision``, ``valid``; plus ``yaw_source``.
     """
     conv = _as_conventions(conventions)
-    T = conv.num_steps
-    pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid) = _check_inputs(
-        pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T)
-    active = _agent_active(conv, cat, a_valid)
-    size = np.broadcast_to(a_size[:, :, None, :], a_xy.shape)
-    agent_boxes = np.concatenate([a_xy, a_yaw[..., None], size], -1)          # (N, A, T+1, 5)
-    pred_heading, yaw_source = _headings(conv, pred, p_yaw)
-    gt_heading, _ = _headings(conv, np.where(valid[..., None], gt, 0.0), g_yaw)
-    check = _exact_collisions if conv.collision_method == "exact" else _raster_collisions
-    box, point = check(conv, pred, pred_heading, agent_boxes, active)
-    gt_box, _ = check(conv, np.where(valid[..., None], gt, 0.0), gt_heading, agent_boxes, active,
-                      with_point=False)
-    gt_box &= valid
-    if conv.gt_masking:
-        box &= ~gt_box
-        point &= ~gt_box
-    l2 = np.where(valid, np.sqrt(((pred - gt) ** 2).sum(-1)), np.nan)
-    return {"l2": l2, "box_collision": box & valid, "point_collision": point & valid, "gt_box_collision": gt_box,
-            "valid": valid, "yaw_source": yaw_source}, conv
+    x = _Checked.of(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, conv.num_steps)
+    return _per_sample(conv, x, {}), conv
+
+
+#: samples per internal batch: the collision tests' temporaries stay in cache and the cost linear in N
+CHUNK = 2048
+
+
+def update_accumulators(accumulators, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None,
+                        gt_yaw=None) -> list[dict]:
+    """Add one batch to several accumulators (one per preset) at the cost of the work they do not share.
+
+    Inputs are checked once for the longest preset; agent activity, headings and GT-pass collisions are
+    computed once per distinct combination of the convention fields they depend on; the batch is processed
+    in chunks of :data:`CHUNK` samples. Returns each accumulator's per-sample arrays (as its ``update``).
+    """
+    accumulators = list(accumulators)
+    if not accumulators:
+        return []
+    T = max(acc.conventions.num_steps for acc in accumulators)
+    x = _Checked.of(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T)
+    N = x.pred.shape[0]
+    parts: list[list[dict]] = [[] for _ in accumulators]
+    for start in range(0, max(N, 1), CHUNK):
+        rows = slice(start, start + CHUNK)
+        cache: dict = {}
+        for acc, out in zip(accumulators, parts, strict=True):
+            part = x.part(rows, acc.conventions.num_steps)
+            out.append(acc._accumulate(_per_sample(acc.conventions, part, cache)))
+    return [_concat(p) for p in parts]
+
+
+def _concat(parts: list[dict]) -> dict:
+    if len(parts) == 1:
+        return parts[0]
+    return {k: (parts[0][k] if k == "yaw_source" else np.concatenate([p[k] for p in parts])) for k in parts[0]}
 
 
 class OpenLoopAccumulator:
@@ -399,8 +478,11 @@ class OpenLoopAccumulator:
 
     def update(self, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None, gt_yaw=None) -> dict:
         """Add a batch (arguments as :func:`open_loop_metrics`); returns its per-sample arrays."""
-        per, conv = per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, conventions=self.conventions,
-                                       pred_yaw=pred_yaw, gt_yaw=gt_yaw)
+        return update_accumulators([self], pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)[0]
+
+    def _accumulate(self, per: dict) -> dict:
+        """Add the per-sample arrays of one chunk; returns them with ``used``."""
+        conv = self.conventions
         valid = per["valid"]
         N, T = valid.shape
         full = valid.all(1)
@@ -429,8 +511,7 @@ class OpenLoopAccumulator:
         self.num_samples += N
         self.num_used += int(used_any.sum())
         self.num_gt_collisions += int(per["gt_box_collision"].any(1).sum())
-        per["used"] = used_any
-        return per
+        return {**per, "used": used_any}
 
     def merge(self, other: OpenLoopAccumulator) -> OpenLoopAccumulator:
         """Add ``other``'s sums and counts (same conventions only); returns ``self``."""
@@ -511,3 +592,16 @@ def open_loop_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools"
     acc = OpenLoopAccumulator(conventions)
     per = acc.update(pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)
     return OpenLoopResult(per, acc.compute(), acc.conventions)
+
+
+def open_loop_metrics_by_preset(pred_xy, gt_xy, gt_valid, agents, *, presets=PRESETS, pred_yaw=None,
+                                gt_yaw=None) -> dict[str, OpenLoopResult]:
+    """:func:`open_loop_metrics` under several conventions at once, sharing the work they have in common.
+
+    ``presets``: preset names or :class:`PlanningConventions` (keyed by their ``name``). Each result equals
+    ``open_loop_metrics(..., conventions=preset)``.
+    """
+    accs = [OpenLoopAccumulator(p) for p in presets]
+    pers = update_accumulators(accs, pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)
+    return {acc.conventions.name: OpenLoopResult(per, acc.compute(), acc.conventions)
+            for acc, per in zip(accs, pers, strict=True)}

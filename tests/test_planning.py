@@ -375,3 +375,27 @@ def test_any_batch_size_and_empty_agent_arrays():
     pred, gt, _, agents, yaw = random_batch(6, N=1, A=0)
     s = open_loop_metrics(pred, gt, np.ones((1, T), bool), agents, pred_yaw=yaw).summary
     assert s["collision_any_to_3s"] == 0.0 and s["num_samples"] == 1
+
+
+def test_presets_scored_together_equal_each_alone_and_chunks_do_not_matter(monkeypatch):
+    # the shared path (one input check, cached agent activity / headings / GT collisions, chunked batches)
+    # must give every preset exactly what a call of its own gives
+    import pathlib
+    import sys
+
+    import vatools.metrics.planning as planning
+
+    sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "benchmarks"))
+    from planning_bench import make_inputs
+
+    pred, gt, valid, agents, pred_yaw = make_inputs(300, 12, seed=4)
+    together = planning.open_loop_metrics_by_preset(pred, gt, valid, agents, pred_yaw=pred_yaw)
+    monkeypatch.setattr(planning, "CHUNK", 37)          # many uneven chunks
+    chunked = planning.open_loop_metrics_by_preset(pred, gt, valid, agents, pred_yaw=pred_yaw)
+    assert set(together) == set(planning.PRESETS)
+    for name in planning.PRESETS:
+        alone = planning.open_loop_metrics(pred, gt, valid, agents, conventions=name, pred_yaw=pred_yaw)
+        for r in (together[name], chunked[name]):
+            assert r.summary == alone.summary
+            for k in ("l2", "box_collision", "point_collision", "gt_box_collision", "used"):
+                assert np.array_equal(r.per_sample[k], alone.per_sample[k], equal_nan=k == "l2")

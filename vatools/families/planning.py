@@ -18,7 +18,7 @@ from vatools.errors import DatasetError, PredictionsFileError
 from vatools.io import Problem
 from vatools.loaders.base import DeclaresEgoBox
 from vatools.metrics import protocols
-from vatools.metrics.planning import OpenLoopAccumulator, PlanningConventions
+from vatools.metrics.planning import OpenLoopAccumulator, PlanningConventions, update_accumulators
 from vatools.results import metric_entry
 
 from .base import Column, FamilyResult, MetricFamily, ScoringContext, TableLayout, metric_info
@@ -157,14 +157,11 @@ class PlanningFamily(MetricFamily):
         longest = max(self.conventions, key=lambda c: c.num_steps)   # arrays long enough for every preset
         pred, gt, valid, with_yaw = stack_predictions(samples, predictions, longest)
         agents = agents_arrays(samples, longest.num_steps)
-        states, per = [], None
-        for c in self.conventions:
-            acc = OpenLoopAccumulator(c)
-            # (x, y)-only predictions: headings from the waypoints, as the conventions derive them
-            p = acc.update(pred[..., :2], gt[..., :2], valid, agents, pred_yaw=pred[..., 2] if with_yaw else None,
-                           gt_yaw=gt[..., 2])
-            per = p if per is None else per
-            states.append(acc.state_dict())
+        accs = [OpenLoopAccumulator(c) for c in self.conventions]
+        # (x, y)-only predictions: headings from the waypoints, as the conventions derive them
+        per = update_accumulators(accs, pred[..., :2], gt[..., :2], valid, agents,
+                                  pred_yaw=pred[..., 2] if with_yaw else None, gt_yaw=gt[..., 2])[0]
+        states = [acc.state_dict() for acc in accs]
         conv, rows = self.conventions[0], {}
         T = conv.num_steps   # the rows show the headline preset
         for i, s in enumerate(samples):
