@@ -16,8 +16,8 @@ run here.
 import argparse
 
 import numpy as np
-
 from _compare import compare, describe, threads_note
+
 from vatools.metrics.planning import PRESETS, open_loop_metrics, open_loop_metrics_by_preset
 
 CATEGORIES = np.array(["vehicle.car", "vehicle.truck", "human.pedestrian.adult", "vehicle.bicycle",

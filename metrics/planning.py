@@ -370,7 +370,8 @@ class _Checked:
 def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
     """Per-sample arrays of ``conv`` on checked inputs. ``cache`` holds the work presets share (agent
     activity, headings, GT-pass collisions), keyed by the convention fields it depends on; pass one dict for
-    every preset scored on the same inputs."""
+    every preset scored on the same inputs.
+    """
     T = conv.num_steps
 
     def shared(key, compute):
