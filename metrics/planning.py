@@ -368,9 +368,10 @@ class _Checked:
 
 
 def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
-    """Per-sample arrays of ``conv`` on checked inputs. ``cache`` holds the work presets share (agent
-    activity, headings, GT-pass collisions), keyed by the convention fields it depends on; pass one dict for
-    every preset scored on the same inputs.
+    """Per-sample arrays of ``conv`` on checked inputs.
+
+    ``cache`` holds the work presets share (agent activity, headings, GT-pass collisions), keyed by the
+    convention fields it depends on; pass one dict for every preset scored on the same inputs.
     """
     T = conv.num_steps
 
