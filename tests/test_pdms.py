@@ -233,6 +233,67 @@ def test_agent_interpolation_presence_and_single_observations():
     assert obs.stopped[o] and not obs.is_agent[o] and obs.is_agent[a]
 
 
+def _per_track_interpolation(frames):
+    """The definition, track by track with np.interp (the former implementation): (ids, boxes, present, ...)."""
+    from vatools.metrics.pdms.scene import AGENT_TYPES, STOPPED_TRACK_SPEED, wrap
+
+    tracks, first, velocity0 = {}, {}, {}
+    for i, f in enumerate(frames):
+        for j in range(len(f["track_ids"])):
+            tid = str(f["track_ids"][j])
+            tracks.setdefault(tid, []).append((i * 0.5, float(f["x"][j]), float(f["y"][j]), float(f["yaw"][j])))
+            if i == 0:
+                velocity0[tid] = (float(f["vx"][j]), float(f["vy"][j]))
+            if tid not in first:
+                first[tid] = (str(f["types"][j]), float(f["length"][j]), float(f["width"][j]),
+                              float(np.hypot(f["vx"][j], f["vy"][j])))
+    ids = list(tracks)
+    t = np.arange(51) * 0.1
+    boxes, present = np.zeros((51, len(ids), 5)), np.zeros((51, len(ids)), bool)
+    for a, tid in enumerate(ids):
+        obs = np.array(sorted(tracks[tid]))
+        boxes[:, a, 3], boxes[:, a, 4] = first[tid][1], first[tid][2]
+        if len(obs) == 1:
+            boxes[:, a, :3] = obs[0, 1:]
+            present[:, a] = True
+            continue
+        boxes[:, a, 0] = np.interp(t, obs[:, 0], obs[:, 1])
+        boxes[:, a, 1] = np.interp(t, obs[:, 0], obs[:, 2])
+        boxes[:, a, 2] = wrap(np.interp(t, obs[:, 0], np.unwrap(obs[:, 3])))
+        present[:, a] = (t >= obs[0, 0] - 1e-9) & (t <= obs[-1, 0] + 1e-9)
+    types = np.array([first[i][0] for i in ids], dtype=object)
+    is_agent = np.isin(types, AGENT_TYPES)
+    stopped = ~is_agent | (np.array([first[i][3] for i in ids]) <= STOPPED_TRACK_SPEED)
+    v0 = np.array([velocity0.get(i, (np.nan, np.nan)) for i in ids], np.float64).reshape(-1, 2)
+    return ids, boxes, present, types, is_agent, stopped, v0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_vectorised_interpolation_equals_np_interp_per_track(seed):
+    # random tracks with gaps, late starts, early ends, single sightings and headings across ±pi:
+    # every box, flag and velocity must be bit-identical to the per-track definition
+    rng = np.random.default_rng(seed)
+    A = 40
+    kinds = rng.choice(pdms.OBJECT_TYPES, A)
+    frames = []
+    for i in range(pdms.AGENT_FRAMES):
+        here = [a for a in range(A) if rng.random() < 0.7 or a % 7 == 0]
+        rng.shuffle(here)
+        n = len(here)
+        frames.append(dict(track_ids=[f"t{a}" for a in here], types=[kinds[a] for a in here],
+                           x=list(rng.normal(0, 30, n)), y=list(rng.normal(0, 30, n)),
+                           yaw=list(rng.uniform(-4, 4, n)), length=list(rng.uniform(0.5, 6, n)),
+                           width=list(rng.uniform(0.5, 2.5, n)), vx=list(rng.normal(0, 0.1, n)),
+                           vy=list(rng.normal(0, 3, n))))
+    ids, boxes, present, types, is_agent, stopped, v0 = _per_track_interpolation(frames)
+    obs = pdms.interpolate_agents(frames)
+    assert list(obs.tokens) == ids
+    assert np.array_equal(obs.boxes, boxes) and np.array_equal(obs.present, present)
+    assert list(obs.types) == list(types)
+    assert np.array_equal(obs.is_agent, is_agent) and np.array_equal(obs.stopped, stopped)
+    assert np.array_equal(obs.velocity0, v0, equal_nan=True)
+
+
 # ------------------------------------------------------------------------------------------ comfort
 def test_comfort_signals_match_scipy_with_the_effective_windows():
     rng = np.random.default_rng(0)
@@ -374,3 +435,23 @@ def test_pdm_closed_reference_and_synthetic_pdms():
     # a plan that stops dead brakes hard from the logged speed: less progress, lower scores
     still = pdms.score_scenes([scenes[t] for t in tokens], [np.zeros((8, 3))] * len(tokens))
     assert all(s.ego_progress < 0.5 and s.score < g.score for s, g in zip(still, gt, strict=True))
+
+
+def test_batches_do_not_change_a_score(monkeypatch):
+    # scenes are prepared and simulated in batches (memory bounded by the batch): any batch size gives the
+    # very same results
+    import vatools.metrics.pdms.batch as batch
+    from vatools.synthetic.pdms_scenes import pdm_scenes
+    from vatools.synthetic.samples import scene_samples
+    from vatools.synthetic.world import make_scene
+
+    scenes, plans = [], []
+    for index in range(3):
+        world = make_scene(0, index)
+        samples = {s.token: s for s in scene_samples(world)}
+        for token, scene in pdm_scenes(world).items():
+            scenes.append(scene)
+            plans.append(samples[token].trajectory)
+    whole = [r.row() for r in pdms.score_scenes(scenes, plans)]
+    monkeypatch.setattr(batch, "BATCH", 5)
+    assert [r.row() for r in pdms.score_scenes(scenes, plans)] == whole

@@ -18,9 +18,14 @@ from .scorer import prepare_scene, score_one
 from .simulation import NUM_STATES, check_plan, interpolate_trajectory, simulate
 
 
+#: scenes prepared and simulated together: large enough to amortise the batched simulation, small enough
+#: that the prepared observations and area maps of one batch stay in a few tens of MB
+BATCH = 256
+
+
 def score_scenes(scenes: Sequence[PDMScene], plans: Sequence, *, protocol: str | dict = DEFAULT_PROTOCOL,
                  on_error: str = "raise", keep_states: bool = False) -> list[PDMSResult]:
-    """PDMS of ``plans[i]`` (8 ego-frame poses) in ``scenes[i]``; simulation is batched over all scenes.
+    """PDMS of ``plans[i]`` (8 ego-frame poses) in ``scenes[i]``, simulated in batches of :data:`BATCH` scenes.
 
     ``on_error="raise"`` raises on bad input naming the scene token; ``"skip"`` returns an invalid result with
     the error message instead (NAVSIM's ``valid=False`` row). A scene without a reference gets the PDM-Closed
@@ -31,6 +36,15 @@ def score_scenes(scenes: Sequence[PDMScene], plans: Sequence, *, protocol: str |
     if len(scenes) != len(plans):
         raise MetricError(f"{len(scenes)} scenes but {len(plans)} plans")
     proto = load_pdms_protocol(protocol) if isinstance(protocol, str) else protocol
+    results: list[PDMSResult] = []
+    for start in range(0, len(scenes), BATCH):
+        results += _score_batch(scenes[start:start + BATCH], plans[start:start + BATCH], proto, on_error,
+                                keep_states)
+    return results
+
+
+def _score_batch(scenes: Sequence, plans: Sequence, proto: dict, on_error: str,
+                 keep_states: bool) -> list[PDMSResult]:
     scenes = [PDMScene.coerce(s) for s in scenes]
     results: list[PDMSResult | None] = [None] * len(scenes)
     prepared, refs, inits, agent_plans, where = [], [], [], [], []

@@ -157,56 +157,101 @@ class Observation:
 
 
 def interpolate_agents(frames: Sequence, token: str = "?") -> Observation:
-    """NAVSIM's metric-cache interpolation of 2 Hz GT frames (0 ... 5 s) to 51 steps at 10 Hz."""
+    """NAVSIM's metric-cache interpolation of 2 Hz GT frames (0 ... 5 s) to 51 steps at 10 Hz.
+
+    Vectorised over tracks: the frames become ``(11, A)`` tables (tracks in order of first appearance), and
+    each 10 Hz step reads the observations either side of it, with ``np.interp``'s arithmetic (clamped
+    outside a track's span, exact at an observation) so the boxes equal a per-track ``np.interp``.
+    """
     frames = [AgentFrame.coerce(f, token, i) for i, f in enumerate(frames)]
     if len(frames) != AGENT_FRAMES:
         raise MetricError(f"scene {token!r}: agents must be {AGENT_FRAMES} frames at 2 Hz (0 ... 5 s), "
                          f"got {len(frames)}")
-    tracks: dict[str, list] = {}
-    first: dict[str, tuple] = {}
-    velocity0: dict[str, tuple] = {}
     for i, f in enumerate(frames):
         n = len(f.track_ids)
         for name in AgentFrame.__dataclass_fields__:
             if len(getattr(f, name)) != n:
                 raise MetricError(f"scene {token!r}: agents[{i}].{name} has {len(getattr(f, name))} entries, "
                                  f"track_ids has {n}")
-        for j in range(n):
-            tid = str(f.track_ids[j])
-            state = (i * AGENT_FRAME_DT_S, float(f.x[j]), float(f.y[j]), float(f.yaw[j]))
-            if not np.isfinite(state[1:]).all():
-                raise MetricError(f"scene {token!r}: agents[{i}] track {tid!r} has a non-finite pose")
-            tracks.setdefault(tid, []).append(state)
-            if i == 0:
-                velocity0[tid] = (float(f.vx[j]), float(f.vy[j]))
-            if tid not in first:
-                kind = str(f.types[j])
-                if kind not in OBJECT_TYPES:
-                    raise MetricError(f"scene {token!r}: agents[{i}] track {tid!r} has type {kind!r}; "
-                                     f"expected one of {OBJECT_TYPES}")
-                first[tid] = (kind, float(f.length[j]), float(f.width[j]), float(np.hypot(f.vx[j], f.vy[j])))
-    ids = list(tracks)
+
+    def joined(name, dtype=np.float64):
+        return np.concatenate([np.asarray(getattr(f, name), dtype).reshape(-1) for f in frames])
+    ids = np.concatenate([np.asarray([str(t) for t in f.track_ids], str).reshape(-1) for f in frames])
+    frame_of = np.repeat(np.arange(AGENT_FRAMES), [len(f.track_ids) for f in frames])
+    pose = np.stack([joined("x"), joined("y"), joined("yaw")], -1)
+    bad = ~np.isfinite(pose).all(-1)
+    if bad.any():
+        j = int(np.argmax(bad))
+        raise MetricError(f"scene {token!r}: agents[{int(frame_of[j])}] track {str(ids[j])!r} has a non-finite "
+                          "pose")
+    # columns: tracks in order of first appearance
+    unique, first_row, inverse = np.unique(ids, return_index=True, return_inverse=True)
+    rank = np.empty(len(unique), np.int64)
+    rank[np.argsort(first_row, kind="stable")] = np.arange(len(unique))
+    cols = rank[inverse]
+    A = len(unique)
+    slot = frame_of * max(A, 1) + cols
+    if len(np.unique(slot)) != len(slot):
+        _, where, counts = np.unique(slot, return_index=True, return_counts=True)
+        j = int(where[np.argmax(counts > 1)])
+        raise MetricError(f"scene {token!r}: agents[{int(frame_of[j])}] lists track {str(ids[j])!r} twice")
+    head = np.sort(first_row)                          # each track's first observation, in column order
+    types = np.concatenate([np.asarray(f.types, object).reshape(-1) for f in frames])[head]
+    known = np.isin(types.astype(str), OBJECT_TYPES)
+    if not known.all():
+        j = int(head[np.argmin(known)])
+        raise MetricError(f"scene {token!r}: agents[{int(frame_of[j])}] track {str(ids[j])!r} has type "
+                          f"{str(types[~known][0])!r}; expected one of {OBJECT_TYPES}")
+    kind = np.array([str(t) for t in types], object)
+    size = np.stack([joined("length"), joined("width")], -1)[head]
+    vx, vy = joined("vx"), joined("vy")
+    speed0 = np.hypot(vx, vy)[head]
+    seen = np.zeros((AGENT_FRAMES, A), bool)
+    seen[frame_of, cols] = True
+    table = np.zeros((AGENT_FRAMES, A, 3))
+    table[frame_of, cols] = pose
+    v0 = np.full((A, 2), np.nan)
+    now = frame_of == 0
+    v0[cols[now]] = np.stack([vx[now], vy[now]], -1)
+    frame_t = np.arange(AGENT_FRAMES) * AGENT_FRAME_DT_S
     t = np.arange(OBSERVATION_STEPS) * 0.1
-    boxes = np.zeros((OBSERVATION_STEPS, len(ids), 5))
-    present = np.zeros((OBSERVATION_STEPS, len(ids)), bool)
-    for a, tid in enumerate(ids):
-        obs = np.array(sorted(tracks[tid]))
-        _, length, width, _ = first[tid]
-        boxes[:, a, 3], boxes[:, a, 4] = length, width
-        if len(obs) == 1:
-            boxes[:, a, :3] = obs[0, 1:]
-            present[:, a] = True
-            continue
-        yaw = np.unwrap(obs[:, 3])
-        boxes[:, a, 0] = np.interp(t, obs[:, 0], obs[:, 1])
-        boxes[:, a, 1] = np.interp(t, obs[:, 0], obs[:, 2])
-        boxes[:, a, 2] = wrap(np.interp(t, obs[:, 0], yaw))
-        present[:, a] = (t >= obs[0, 0] - 1e-9) & (t <= obs[-1, 0] + 1e-9)
-    types = np.array([first[i][0] for i in ids], dtype=object)
+    # the track's observations either side of each step: the last seen frame at or before it, the next after it
+    index = np.where(seen, np.arange(AGENT_FRAMES)[:, None], -1)
+    last_seen = np.maximum.accumulate(index, axis=0)                                 # (11, A)
+    later = np.where(seen, np.arange(AGENT_FRAMES)[:, None], AGENT_FRAMES)
+    next_seen = np.minimum.accumulate(later[::-1], axis=0)[::-1]                     # first seen at or after
+    first = next_seen[0]
+    final = last_seen[-1]
+    at = np.searchsorted(frame_t, t, side="right") - 1                               # frame at or before t
+    left = last_seen[at]                                                             # (51, A), -1: none yet
+    right = np.concatenate([next_seen[1:], np.full((1, A), AGENT_FRAMES)])[at]       # first seen after `at`
+    # heading unwrapped along each track's observations: repeated (filled) values leave np.unwrap's steps alone
+    filled = table[np.maximum(last_seen, first[None, :].clip(max=AGENT_FRAMES - 1)), np.arange(A)]
+    filled[..., 2] = np.unwrap(filled[..., 2], axis=0)
+    before = left < 0
+    after = right >= AGENT_FRAMES
+    li = np.where(before, first, left).clip(0, AGENT_FRAMES - 1)
+    ri = np.where(after, final, right).clip(0, AGENT_FRAMES - 1)
+    cols = np.arange(A)[None, :]
+    y_left, y_right = filled[li, cols], filled[ri, cols]
+    x_left, x_right = frame_t[li], frame_t[ri]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slope = (y_right - y_left) / (x_right - x_left)[..., None]
+        value = slope * (t[:, None] - x_left)[..., None] + y_left
+    exact = before | after | (t[:, None] == x_left)      # clamped, or on an observation: np.interp's fp value
+    boxes = np.zeros((OBSERVATION_STEPS, A, 5))
+    boxes[..., :3] = np.where(exact[..., None], y_left, value)
+    once = seen.sum(0) == 1
+    boxes[:, ~once, 2] = wrap(boxes[:, ~once, 2])    # a track seen once keeps its pose as given
+    boxes[..., 3:] = size[None]
+    present = (t[:, None] >= frame_t[first.clip(max=AGENT_FRAMES - 1)] - 1e-9) & \
+              (t[:, None] <= frame_t[final.clip(min=0)] + 1e-9)
+    present[:, once] = True
+    ids = np.array([str(t) for t in unique[np.argsort(rank)]], dtype=object)
+    types = kind
     is_agent = np.isin(types, AGENT_TYPES)
-    stopped = ~is_agent | (np.array([first[i][3] for i in ids]) <= STOPPED_TRACK_SPEED)
-    v0 = np.array([velocity0.get(i, (np.nan, np.nan)) for i in ids], np.float64).reshape(-1, 2)
-    return Observation(np.array(ids, dtype=object), types, is_agent, stopped, boxes, present, v0)
+    stopped = ~is_agent | (speed0 <= STOPPED_TRACK_SPEED)
+    return Observation(ids, types, is_agent, stopped, boxes, present, v0)
 
 
 @dataclass

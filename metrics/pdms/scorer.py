@@ -92,6 +92,36 @@ def _ego_areas(corners, area: AreaMap, route_ids) -> dict:
     return {"non_drivable": non_drivable, "multiple_lanes": touched & no_single, "oncoming": oncoming}
 
 
+def _near_ego(obs: Observation, states, reach_m: float) -> Observation:
+    """``obs`` without the objects that can never touch an ego box of ``states`` (exact pruning).
+
+    Every ego box centre lies in the bounding rectangle of the states' centres widened by ``reach_m`` (the
+    TTC look-ahead); an object whose bounding circle stays farther from that rectangle than the ego's own
+    bounding radius at all 51 steps overlaps no ego box, shifted or not. Column order is kept, so the
+    hits' order (and the first contact reported) is unchanged.
+    """
+    if obs.boxes.shape[1] == 0:
+        return obs
+    centres = _ego_boxes(states)[..., :2].reshape(-1, 2)
+    lo, hi = centres.min(0) - reach_m, centres.max(0) + reach_m
+    c = obs.boxes[..., :2]
+    gap = np.maximum(np.maximum(lo - c, c - hi), 0.0)                      # (51, A, 2) outside the rectangle
+    radius = 0.5 * np.hypot(obs.boxes[..., 3], obs.boxes[..., 4]) + 0.5 * np.hypot(EGO_LENGTH_M, EGO_WIDTH_M)
+    keep = ((gap ** 2).sum(-1) <= (radius + 1e-6) ** 2).any(0)
+    if keep.all():
+        return obs
+    return Observation(obs.tokens[keep], obs.types[keep], obs.is_agent[keep], obs.stopped[keep],
+                       obs.boxes[:, keep], obs.present[:, keep],
+                       None if obs.velocity0 is None else obs.velocity0[keep])
+
+
+def _first_per_object(p, a, n_objects):
+    """Indices of the first hit of each (proposal, object) pair in hit order: later hits of an object never
+    change a score (the first decides whether it counts or is ignored for good)."""
+    _, first = np.unique(p * n_objects + a, return_index=True)
+    return np.sort(first)
+
+
 def _no_at_fault_collisions(states, corners, areas, obs: Observation):
     n_prop = states.shape[0]
     ego = _ego_boxes(states)                                               # (P, 41, 5)
@@ -99,11 +129,11 @@ def _no_at_fault_collisions(states, corners, areas, obs: Observation):
     hits = boxes_overlap(ego[:, :, None, :], obs.boxes[None, :steps], touching=True) & obs.present[None, :steps]
     scores = np.ones(n_prop)
     first: list[tuple[int | None, str | None, str | None]] = [(None, None, None)] * n_prop
-    ignored: list[set[str]] = [set() for _ in range(n_prop)]
-    for t, p, a in zip(*np.nonzero(hits.transpose(1, 0, 2)), strict=True):
-        token = obs.tokens[a]
-        if token in ignored[p]:
-            continue
+    t_hit, p_hit, a_hit = np.nonzero(hits.transpose(1, 0, 2))
+    # an object's later contacts give the same value (0 or 0.5 by its type) or mark it ignored: only its
+    # first contact can lower the score
+    for h in _first_per_object(p_hit, a_hit, hits.shape[-1]):
+        t, p, a = int(t_hit[h]), int(p_hit[h]), int(a_hit[h])
         poly = _box_polygon(obs.boxes[t, a])
         kind = collision_type(states[p, t], corners[p, t], poly, bool(obs.stopped[a]))
         lateral_fault = kind == "active_lateral" and (areas["multiple_lanes"][p, t] or areas["non_drivable"][p, t])
@@ -111,9 +141,7 @@ def _no_at_fault_collisions(states, corners, areas, obs: Observation):
             value = 0.0 if obs.is_agent[a] else 0.5
             if value < scores[p]:   # keep the contact that sets the score
                 scores[p] = value
-                first[p] = (int(t), str(token), kind)
-        else:
-            ignored[p].add(token)
+                first[p] = (t, str(obs.tokens[a]), kind)
     return scores, first
 
 
@@ -133,20 +161,17 @@ def _time_to_collision(states, areas, in_intersection, obs: Observation, stopped
     hits &= (speed >= stopped_speed)[..., None, None]
     scores = np.ones(n_prop)
     first: list = [None] * n_prop
-    ignored: list[set[str]] = [set() for _ in range(n_prop)]
-    for t, k, p, a in zip(*np.nonzero(hits.transpose(1, 2, 0, 3)), strict=True):
-        token = obs.tokens[a]
-        if token in ignored[p]:
-            continue
-        centroid = obs.boxes[t_obs[t, k], a, :2]
-        angle = _angle_to(states[p, t, :3], centroid)
-        widened = areas["multiple_lanes"][p, t] or areas["non_drivable"][p, t] or in_intersection[p, t]
-        if angle < AHEAD_RAD or (widened and angle <= BEHIND_RAD):
-            scores[p] = 0.0
-            if first[p] is None:
-                first[p] = int(t)
-        else:
-            ignored[p].add(token)
+    t, k, p, a = np.nonzero(hits.transpose(1, 2, 0, 3))
+    # the first contact of each object decides: it counts (TTC = 0) or the object is ignored for good
+    h = _first_per_object(p, a, hits.shape[-1])
+    t, k, p, a = t[h], k[h], p[h], a[h]
+    angle = _angle_to(states[p, t, :3], obs.boxes[t_obs[t, k], a, :2])
+    widened = areas["multiple_lanes"][p, t] | areas["non_drivable"][p, t] | in_intersection[p, t]
+    counts = (angle < AHEAD_RAD) | (widened & (angle <= BEHIND_RAD))
+    for i in np.flatnonzero(counts):         # in hit order: the first counting contact gives the step
+        if first[p[i]] is None:
+            scores[p[i]] = 0.0
+            first[p[i]] = int(t[i])
     return scores, first
 
 
@@ -172,10 +197,12 @@ def score_proposals(states: np.ndarray, obs: Observation, area: AreaMap, route_l
     areas = _ego_areas(corners, area, route_lane_ids)
     intersection = area.layers == "intersection"
     in_intersection = area.contains(states[..., :2], intersection).any(0)
-    nc, nc_first = _no_at_fault_collisions(states, corners, areas, obs)
+    near = _near_ego(obs, states, reach_m=float(np.hypot(states[..., VX], states[..., VY]).max()) * 0.1
+                     * max(TTC_OFFSETS))
+    nc, nc_first = _no_at_fault_collisions(states, corners, areas, near)
     dac = (~areas["non_drivable"].any(1)).astype(float)
     ttc_last = protocol["ttc_last_step"] if protocol["ttc_last_step"] is not None else states.shape[1] - 1
-    ttc, ttc_first = _time_to_collision(states, areas, in_intersection, obs, protocol["ttc_stopped_speed_mps"],
+    ttc, ttc_first = _time_to_collision(states, areas, in_intersection, near, protocol["ttc_stopped_speed_mps"],
                                         ttc_last)
     if checks is None:
         checks = comfort_checks(states, protocol["dt_s"])
