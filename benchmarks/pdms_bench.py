@@ -18,8 +18,8 @@ import copy
 import tracemalloc
 
 import numpy as np
-
 from _compare import compare, describe, threads_note
+
 from vatools.metrics import pdms
 from vatools.metrics.pdms.reference import pdm_closed_reference
 from vatools.metrics.pdms.scene import AgentFrame, PDMScene

@@ -276,7 +276,7 @@ def test_vectorised_interpolation_equals_np_interp_per_track(seed):
     A = 40
     kinds = rng.choice(pdms.OBJECT_TYPES, A)
     frames = []
-    for i in range(pdms.AGENT_FRAMES):
+    for _ in range(pdms.AGENT_FRAMES):
         here = [a for a in range(A) if rng.random() < 0.7 or a % 7 == 0]
         rng.shuffle(here)
         n = len(here)

@@ -17,7 +17,6 @@ from .scene import DEFAULT_PROTOCOL, PDMScene, PDMSResult, load_pdms_protocol
 from .scorer import prepare_scene, score_one
 from .simulation import NUM_STATES, check_plan, interpolate_trajectory, simulate
 
-
 #: scenes prepared and simulated together: large enough to amortise the batched simulation, small enough
 #: that the prepared observations and area maps of one batch stay in a few tens of MB
 BATCH = 256
