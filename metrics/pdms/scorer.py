@@ -116,8 +116,9 @@ def _near_ego(obs: Observation, states, reach_m: float) -> Observation:
 
 
 def _first_per_object(p, a, n_objects):
-    """Indices of the first hit of each (proposal, object) pair in hit order: later hits of an object never
-    change a score (the first decides whether it counts or is ignored for good).
+    """Indices of the first hit of each (proposal, object) pair, in hit order.
+
+    Later hits of an object never change a score: the first decides whether it counts or is ignored for good.
     """
     _, first = np.unique(p * n_objects + a, return_index=True)
     return np.sort(first)
