@@ -287,7 +287,7 @@ def _headings(conv: PlanningConventions, xy, given):
     return headings_from_waypoints(xy, min_step_m=conv.min_step_m, short_step=conv.short_step), "waypoint_deltas"
 
 
-def _exact_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True):
+def _exact_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True, discs=None):
     """Box and point collision ``(N, T)`` with exact oriented boxes (SAT on nearby agents only)."""
     c, s = np.cos(heading), np.sin(heading)
     ego = np.stack([xy[..., 0] + c * conv.ego_offset_m, xy[..., 1] + s * conv.ego_offset_m, heading,
@@ -311,7 +311,7 @@ def _exact_collisions(conv, xy, heading, agent_boxes, active, *, with_point: boo
     return box, point
 
 
-def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True):
+def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True, discs=None):
     """Box and point collision ``(N, T)`` by the legacy BEV-raster rules of ``conv.raster_style``."""
     style = conv.raster_style
     steps, act = agent_boxes[:, :, 1:], active[:, :, 1:]
@@ -325,7 +325,7 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bo
         return bev_raster.ego_cells(style, xy[n, t], None if heading is None else heading[n, t],
                                     corners if corners_only else rc)
 
-    discs = bev_raster.agent_discs(steps, act)
+    discs = bev_raster.agent_discs(steps, act) if discs is None else discs
     box = bev_raster.occupancy_hits(style, steps, act, centre, radius, ego_cells, discs=discs)
     if not with_point:
         return box, None
@@ -389,10 +389,15 @@ def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
     check = _exact_collisions if conv.collision_method == "exact" else _raster_collisions
     geometry = (conv.collision_method, conv.raster_style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m,
                 active_key, heading_key)
+    discs = None
+    if conv.collision_method == "raster":   # the active boxes as discs, shared by every raster query
+        discs = shared(("discs", active_key),
+                       lambda: bev_raster.agent_discs(x.agent_boxes[:, :, 1:], active[:, :, 1:]))
     box, point = shared(("pred_collisions", conv.vad_point_probe_bug, *geometry),
-                        lambda: check(conv, x.pred, pred_heading, x.agent_boxes, active))
+                        lambda: check(conv, x.pred, pred_heading, x.agent_boxes, active, discs=discs))
     gt_box = shared(("gt_collisions", *geometry),
-                    lambda: check(conv, gt_xy, gt_heading, x.agent_boxes, active, with_point=False)[0] & x.valid)
+                    lambda: check(conv, gt_xy, gt_heading, x.agent_boxes, active, with_point=False,
+                                  discs=discs)[0] & x.valid)
     if conv.gt_masking:
         box = box & ~gt_box
         point = point & ~gt_box
