@@ -63,3 +63,39 @@ def test_the_version_has_one_source():
     assert metadata.version("vatools") == vatools.__version__
     r = subprocess.run([sys.executable, "-m", "vatools", "--version"], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == f"vatools {vatools.__version__}"
+
+
+BLOCK_EXTRAS = '''
+import importlib.abc, sys
+class NoExtras(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"torch", "safetensors", "matplotlib", "ray", "trimesh", "open3d", "diffusers",
+                                  "transformers", "accelerate"}:
+            raise ImportError(f"{name} is blocked: this run has no extras")
+sys.meta_path.insert(0, NoExtras())
+'''
+
+
+def test_the_base_install_scores_planning_pdms_and_alignment():
+    # no extras (torch, matplotlib, ...): open-loop metrics, PDMS and Umeyama still import and run
+    code = BLOCK_EXTRAS + '''
+import numpy as np
+from vatools.metrics import open_loop_metrics, pdms
+from vatools.dpvo_bridge import umeyama
+from vatools.synthetic.pdms_scenes import pdm_scenes
+from vatools.synthetic.samples import scene_samples
+from vatools.synthetic.world import make_scene
+
+gt = np.cumsum(np.full((2, 6, 2), [2.0, 0.0]), axis=1)
+none = {"xy": np.zeros((2, 0, 7, 2)), "yaw": np.zeros((2, 0, 7)), "size": np.zeros((2, 0, 2)),
+        "category": np.zeros((2, 0), object), "valid": np.zeros((2, 0, 7), bool)}
+assert abs(open_loop_metrics(gt + 0.3, gt, None, none).summary["l2_at_3s"] - 0.3 * 2 ** 0.5) < 1e-9
+world = make_scene(0, 0)
+samples = {s.token: s for s in scene_samples(world)}
+token, scene = next(iter(pdm_scenes(world).items()))
+assert 0.0 <= pdms.score_scene(scene, samples[token].trajectory).score <= 1.0
+assert abs(float(umeyama(gt[0], 2 * gt[0]).s) - 2.0) < 1e-12
+print("ok")
+'''
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

@@ -148,7 +148,7 @@ def test_every_package_folder_ships_in_the_wheel(tmp_path):
 
     src = tmp_path / "src"
     src.mkdir()
-    for item in ("pyproject.toml", "README.md", *FOLDERS):
+    for item in ("pyproject.toml", "README.md", "LICENSE", *FOLDERS):
         (shutil.copytree if (REPO / item).is_dir() else shutil.copy)(
             REPO / item, src / item, **({"ignore": shutil.ignore_patterns("__pycache__")}
                                         if (REPO / item).is_dir() else {}))
@@ -164,3 +164,5 @@ def test_every_package_folder_ships_in_the_wheel(tmp_path):
     missing_data = sorted(str(p) for p in data
                           if f"vatools/metrics/{p.relative_to(REPO / 'metrics').as_posix()}" not in names)
     assert data and not missing_data, f"protocol files missing from the wheel: {missing_data}"
+    licence = [n for n in names if n.endswith(".dist-info/licenses/LICENSE")]
+    assert licence and "Apache License" in zipfile.ZipFile(wheel).read(licence[0]).decode()

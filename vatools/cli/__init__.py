@@ -4,7 +4,11 @@ Every command module has ``add_parser(subparsers)`` and ``run(args) -> exit code
 raises for bad input (:class:`vatools.errors.VatoolsError`, the metric leaves'
 :class:`vatools.metrics.errors.MetricError`, unknown plugins, missing extras) are printed as one line and
 exit with 2, and so are the file system's refusals (a missing file, no permission, no space: the file is
-named); anything else is a bug and keeps its traceback. ``-v`` prints the traceback of a reported error too.
+named) and a missing optional dependency (the extra that brings it is named); anything else is a bug and
+keeps its traceback. ``-v`` prints the traceback of a reported error too.
+
+Output: warnings and errors by default (Python warnings in the same one-line format as log records),
+``-v`` adds progress notes (INFO), ``-vv`` debug detail, ``-q`` only errors and no progress display.
 """
 
 from __future__ import annotations
@@ -14,6 +18,9 @@ import importlib
 import logging
 import sys
 import traceback
+import warnings
+
+from vatools.progress import set_quiet
 
 #: command modules, in ``--help`` order
 COMMANDS = ("demo", "synth", "evaluate", "inputs", "score", "validate", "table", "plot", "consistency", "train",
@@ -35,6 +42,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: top-level modules of the optional dependencies -> the extra that installs them
+EXTRA_OF = {"torch": "torch", "safetensors": "torch", "matplotlib": "plot", "ray": "ray", "trimesh": "viz3d",
+            "open3d": "viz3d", "diffusers": "wan", "transformers": "wan", "accelerate": "wan"}
+
+
+def missing_extra(exc: ModuleNotFoundError) -> str | None:
+    """``'... needs torch: pip install "vatools[torch]"'`` when ``exc`` is a missing optional dependency."""
+    top = (exc.name or "").split(".")[0]
+    extra = EXTRA_OF.get(top)
+    return None if extra is None else f'this needs {top}, which is not installed: pip install "vatools[{extra}]"'
+
+
 def reported_errors() -> tuple[type, ...]:
     """The exception classes the CLI reports as one line (everything else is a bug)."""
     from vatools.errors import MissingExtraError, RegistryError, VatoolsError
@@ -47,10 +66,21 @@ def main(argv=None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    level = logging.ERROR if args.quiet else {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    warnings.formatwarning = _one_line_warning
+    logging.captureWarnings(True)
+    set_quiet(args.quiet)
     try:
         return args.func(args)
+    except ModuleNotFoundError as exc:
+        message = missing_extra(exc)
+        if message is None:
+            raise
+        if args.verbose:
+            traceback.print_exc()
+        print(f"vatools {args.command}: error: {message}", file=sys.stderr)
+        return 2
     except reported_errors() as exc:
         if args.verbose:
             traceback.print_exc()
@@ -62,6 +92,10 @@ def main(argv=None) -> int:
         where = exc.filename or "a file"
         print(f"vatools {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"{category.__name__}: {message}"
 
 
 if __name__ == "__main__":

@@ -1,0 +1,51 @@
+"""CLI manners: a missing extra is one line naming it, progress lines when piped, one warning format."""
+
+import io
+import sys
+
+import pytest
+
+from vatools import cli, progress
+
+
+def test_a_missing_extra_is_one_line_naming_it(monkeypatch, capsys):
+    import vatools.cli.ls as ls
+
+    def needs_matplotlib(args):
+        raise ModuleNotFoundError("No module named 'matplotlib'", name="matplotlib")
+    monkeypatch.setattr(ls, "run", needs_matplotlib)
+    assert cli.main(["ls"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ['vatools ls: error: this needs matplotlib, which is not installed: pip install "vatools[plot]"']
+
+
+def test_an_unknown_missing_module_is_a_bug_with_its_traceback(monkeypatch):
+    import vatools.cli.ls as ls
+
+    def broken(args):
+        raise ModuleNotFoundError("No module named 'nonexistent_helper'", name="nonexistent_helper")
+    monkeypatch.setattr(ls, "run", broken)
+    with pytest.raises(ModuleNotFoundError):
+        cli.main(["ls"])
+
+
+def test_piped_progress_prints_a_line_every_tenth(monkeypatch):
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert list(progress.progress(range(20), desc="predict cv", unit="batch")) == list(range(20))
+    lines = err.getvalue().splitlines()
+    # 20 items: a line at each 10 % step, i.e. after items 2, 4, ..., 20
+    assert len(lines) == 10 and lines[0].startswith("predict cv: 10 % (2/20 batch") and "100 % (20/20" in lines[-1]
+    progress.set_quiet(True)
+    try:
+        err.truncate(0)
+        err.seek(0)
+        assert list(progress.progress(range(5), desc="x")) == list(range(5)) and err.getvalue() == ""
+    finally:
+        progress.set_quiet(False)
+
+
+def test_warnings_take_one_line():
+    # the CLI installs this formatter and routes warnings through logging ("WARNING py.warnings: ...")
+    line = cli._one_line_warning(RuntimeWarning("n = 10 <= d = 16"), RuntimeWarning, "/x/frechet.py", 300)
+    assert line == "RuntimeWarning: n = 10 <= d = 16"
