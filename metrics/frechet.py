@@ -5,6 +5,10 @@ moment ``M2 = Σ (x - mean)(x - mean)ᵀ``. Batches and shards merge with the pa
 ``M2 = M2_a + M2_b + δ δᵀ n_a n_b / n`` (δ = mean_b - mean_a), which stays accurate where raw sums of
 squares cancel. The covariance is ``M2 / (n - 1)`` (unbiased, as numpy's ``np.cov`` and pytorch-fid).
 
+Interchange: pytorch-fid and clean-fid save ``mu`` and ``sigma`` only. :meth:`GaussianStats.load` reads such
+a file as *foreign* statistics (``foreign=True``: mean and covariance, no count, no protocol), which compare
+but never merge; :meth:`GaussianStats.save` with ``format="pytorch-fid"`` writes one.
+
 Fréchet distance between N(μ1, Σ1) and N(μ2, Σ2):
 ``‖μ1 - μ2‖² + tr Σ1 + tr Σ2 - 2 tr (Σ1^½ Σ2 Σ1^½)^½``. The trace term is the nuclear norm ‖F2ᵀ F1‖_*
 for any factors ``Σi = Fi Fiᵀ``: the eigenvalues of ``Σ1^½ Σ2 Σ1^½`` are those of ``Σ1 Σ2 = F1 F1ᵀ F2 F2ᵀ``,
@@ -50,6 +54,8 @@ class GaussianStats:
         self.protocol = dict(protocol or {})
         self.keep_features = bool(keep_features)
         self._rows: list[np.ndarray] = []
+        #: mean and covariance read from another tool's file: no count (``n`` is 0), so nothing merges
+        self.foreign = False
 
     def _init(self, dim: int) -> None:
         self.dim = dim
@@ -109,7 +115,11 @@ class GaussianStats:
         Raises:
             ProtocolMismatchError: the two carry different protocols (an empty, unlabelled ``GaussianStats()``
                 takes the other's).
+            MetricError: either side is foreign (a ``mu``/``sigma`` file has no count to weight a merge).
         """
+        if self.foreign or other.foreign:
+            raise MetricError("cannot merge statistics read from a mu/sigma file (pytorch-fid, clean-fid): they "
+                              "carry no sample count")
         if other.n == 0 and other.dim is None and not other.protocol:
             return self
         if self.n == 0 and self.dim is None and not self.protocol:
@@ -127,7 +137,9 @@ class GaussianStats:
 
     @property
     def cov(self) -> np.ndarray:
-        """The unbiased covariance ``M2 / (n - 1)``."""
+        """The unbiased covariance ``M2 / (n - 1)`` (the stored covariance of foreign statistics)."""
+        if self.foreign:
+            return self.m2
         if self.n < 2:
             raise MetricError(f"a covariance needs at least 2 samples, have {self.n}")
         return self.m2 / (self.n - 1)
@@ -156,16 +168,26 @@ class GaussianStats:
         if self.keep_features and self.n and dim is not None:
             self._rows = [np.asarray(state["features"], np.float64).reshape(self.n, dim)]
 
-    def save(self, path) -> None:
-        """Write ``n``, ``mean``, ``m2`` and the protocol metadata (JSON) to an ``.npz`` file, atomically."""
+    def save(self, path, *, format: str = "vatools") -> None:
+        """Write the statistics to an ``.npz`` file, atomically.
+
+        ``format="vatools"``: ``n``, ``mean``, ``m2`` and the protocol metadata (JSON), mergeable and checked on
+        use. ``"pytorch-fid"``: ``mu`` and ``sigma`` only, what pytorch-fid's and clean-fid's
+        ``calculate_frechet_distance`` read (count and protocol are lost). Foreign statistics always save so.
+        """
         import io
         import tempfile
 
         if self.dim is None:
             raise MetricError("empty statistics: nothing to save")
+        if format not in ("vatools", "pytorch-fid"):
+            raise MetricError(f"unknown statistics format {format!r}; expected 'vatools' or 'pytorch-fid'")
         buf = io.BytesIO()
-        np.savez(buf, n=np.int64(self.n), mean=self.mean, m2=self.m2,
-                 protocol=np.frombuffer(json.dumps(self.protocol, sort_keys=True).encode(), np.uint8))
+        if format == "pytorch-fid" or self.foreign:
+            np.savez(buf, mu=self.mean, sigma=self.cov)
+        else:
+            np.savez(buf, n=np.int64(self.n), mean=self.mean, m2=self.m2,
+                     protocol=np.frombuffer(json.dumps(self.protocol, sort_keys=True).encode(), np.uint8))
         path = os.fspath(path)
         fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
@@ -174,11 +196,17 @@ class GaussianStats:
 
     @classmethod
     def load(cls, path) -> GaussianStats:
-        """Statistics saved by :meth:`save` (numpy arrays only, no pickle)."""
+        """Statistics saved by :meth:`save`, or a pytorch-fid / clean-fid ``mu``/``sigma`` file.
+
+        The latter are read as foreign statistics (see the module docstring). Numpy arrays only, no pickle.
+        """
         with np.load(path, allow_pickle=False) as z:
+            if {"mu", "sigma"} <= set(z.files) and "n" not in z.files:
+                return cls._foreign(path, z["mu"], z["sigma"])
             missing = {"n", "mean", "m2"} - set(z.files)
             if missing:
-                raise MetricError(f"{path}: not a vatools statistics file (missing {sorted(missing)})")
+                raise MetricError(f"{path}: neither a vatools statistics file (missing {sorted(missing)}) nor a "
+                                  f"pytorch-fid/clean-fid one (mu, sigma); it holds {sorted(z.files)}")
             mean, m2 = z["mean"], z["m2"]
             if mean.ndim != 1 or m2.shape != (mean.size, mean.size) or z["n"].shape != ():
                 raise MetricError(f"{path}: inconsistent statistics (mean {mean.shape}, m2 {m2.shape})")
@@ -188,6 +216,19 @@ class GaussianStats:
             out.n, out.mean, out.m2 = int(z["n"]), mean.astype(np.float64), m2.astype(np.float64)
             if "protocol" in z.files:
                 out.protocol = json.loads(z["protocol"].tobytes().decode())
+        return out
+
+
+    @classmethod
+    def _foreign(cls, path, mu, sigma) -> GaussianStats:
+        mu = np.asarray(mu, np.float64).reshape(-1)
+        sigma = np.asarray(sigma, np.float64)
+        if sigma.shape != (mu.size, mu.size):
+            raise MetricError(f"{path}: sigma {sigma.shape} does not match mu {mu.shape}")
+        if not (np.isfinite(mu).all() and np.isfinite(sigma).all()):
+            raise MetricError(f"{path}: mu or sigma holds non-finite values")
+        out = cls(mu.size)
+        out.mean, out.m2, out.foreign = mu, sigma, True
         return out
 
 
@@ -300,7 +341,7 @@ def frechet_distance(a: GaussianStats, b: GaussianStats, *, clip: bool = True) -
     if a.n == b.n and np.array_equal(a.mean, b.mean) and np.array_equal(a.m2, b.m2):
         return 0.0   # identical statistics: exactly 0, not the round-off of the square roots
     for name, s in (("a", a), ("b", b)):
-        if s.dim is not None and s.n <= s.dim:
+        if s.dim is not None and not s.foreign and s.n <= s.dim:
             warnings.warn(f"statistics {name} have n = {s.n} <= d = {s.dim}: the covariance is rank-deficient and "
                           "the distance is biased (use more samples)", RuntimeWarning, stacklevel=2)
     return frechet_distance_from_moments(a.mean, a.cov, b.mean, b.cov, clip=clip)

@@ -202,3 +202,37 @@ def vatools_rows(run) -> list:
     from vatools.results import read_run
 
     return read_run(run).per_sample[:2]
+
+
+def test_cli_fid_with_kid_and_a_pytorch_fid_reference(tmp_path, capsys, monkeypatch):
+    # `vatools fid A B --kid`: FID and KID of two folders (the tiny extractor stands in for Inception); a
+    # pytorch-fid mu/sigma reference compares under the run's protocol, and --kid refuses statistics files
+    import cv2
+
+    import vatools.features as features
+    from vatools.cli import main
+    from vatools.metrics.frechet import frechet_distance as fd
+    from vatools.metrics.frechet import kid as kid_of
+
+    monkeypatch.setattr(features, "fid_inception", lambda protocol, device: tiny_features.TinyFeatures(protocol))
+    rng = np.random.default_rng(3)
+    for name, shift in (("real", 0), ("fake", 40)):
+        (tmp_path / name).mkdir()
+        for i in range(24):
+            image = np.clip(rng.normal(120 + shift, 40, (32, 32, 3)), 0, 255).astype(np.uint8)
+            cv2.imwrite(str(tmp_path / name / f"{i:02d}.png"), image)
+    assert main(["fid", str(tmp_path / "real"), str(tmp_path / "fake"), "--kid", "--kid-subsets", "5"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    from vatools.distributed import folder_stats
+
+    extractor = tiny_features.TinyFeatures("fid_tf1_bilinear")
+    real = folder_stats(tmp_path / "real", extractor, clips=False, keep_features=True)
+    fake = folder_stats(tmp_path / "fake", extractor, clips=False, keep_features=True)
+    assert out[0].startswith(f"FID {fd(real, fake):.4f} ")
+    mean, std = kid_of(real, fake, subsets=5, subset_size=24)
+    assert out[1] == f"KID {mean:.6f} ± {std:.6f} (5 subsets of 24)"
+    np.savez(tmp_path / "ref.npz", mu=real.mean, sigma=real.cov)
+    assert main(["fid", str(tmp_path / "ref.npz"), str(tmp_path / "fake")]) == 0
+    assert capsys.readouterr().out.startswith(f"FID {fd(real, fake):.4f} ")
+    assert main(["fid", str(tmp_path / "ref.npz"), str(tmp_path / "fake"), "--kid"]) == 2
+    assert "--kid needs the feature rows" in capsys.readouterr().err

@@ -176,3 +176,38 @@ def test_constant_features_and_zero_covariance():
     s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
     assert trace_sqrt_product(s1, s2) == pytest.approx(_mp_trace_sqrt(x, y), rel=1e-12)
     assert trace_sqrt_product(np.zeros((6, 6)), s2) == 0.0   # all features constant: Σx = 0, no trace term
+
+
+def test_pytorch_fid_statistics_files_read_and_write(tmp_path, caplog):
+    # pytorch-fid and clean-fid save mu and sigma only: read as foreign statistics (compare, never merge)
+    from vatools.distributed import folder_stats
+    from vatools.metrics.errors import MetricError
+
+    rng = np.random.default_rng(9)
+    x, y = rng.normal(size=(300, 6)), rng.normal(size=(300, 6)) * 1.1 + 0.2
+    ours = GaussianStats(protocol={"name": "fid_tf1_bilinear", "version": 1, "weights_sha256": "ab"}).update(x)
+    ours.save(tmp_path / "ours_pytorch_fid.npz", format="pytorch-fid")
+    with np.load(tmp_path / "ours_pytorch_fid.npz") as z:
+        assert sorted(z.files) == ["mu", "sigma"]
+        assert np.array_equal(z["mu"], ours.mean) and np.array_equal(z["sigma"], ours.cov)
+        assert np.allclose(z["sigma"], np.cov(x, rowvar=False), rtol=1e-12)
+    np.savez(tmp_path / "theirs.npz", mu=y.mean(0), sigma=np.cov(y, rowvar=False))
+    theirs = GaussianStats.load(tmp_path / "theirs.npz")
+    assert theirs.foreign and theirs.n == 0 and np.array_equal(theirs.cov, np.cov(y, rowvar=False))
+    with pytest.raises(MetricError, match="no sample count"):
+        GaussianStats().update(y).merge(theirs)
+    plain = GaussianStats().update(y)
+    expect = frechet_distance_from_moments(x.mean(0), np.cov(x, rowvar=False), y.mean(0), np.cov(y, rowvar=False))
+    assert frechet_distance(GaussianStats().update(x), theirs) == pytest.approx(expect, rel=1e-12)
+    assert frechet_distance(plain, theirs) == pytest.approx(0.0, abs=1e-10)   # the same moments
+
+    class Extractor:   # folder_stats gives a foreign file the run's feature identity, with a warning
+        def identity(self):
+            return {"name": "fid_tf1_bilinear", "version": 1, "weights_sha256": "ab"}
+    loaded = folder_stats(tmp_path / "theirs.npz", Extractor(), clips=False)
+    assert loaded.identity == ours.identity and loaded.protocol["assumed"] is True
+    assert "carry no protocol" in caplog.text
+    assert frechet_distance(ours, loaded) == pytest.approx(expect, rel=1e-12)
+    with pytest.raises(MetricError, match="neither a vatools statistics file"):
+        np.savez(tmp_path / "other.npz", a=np.zeros(3))
+        GaussianStats.load(tmp_path / "other.npz")

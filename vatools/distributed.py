@@ -48,8 +48,11 @@ def reduce_stats(stats):
     return total
 
 
-def folder_stats(path, extractor, *, clips: bool, rank: int = 0, world: int = 1, batch_size: int = 32):
+def folder_stats(path, extractor, *, clips: bool, rank: int = 0, world: int = 1, batch_size: int = 32,
+                 keep_features: bool = False):
     """GaussianStats of a folder of images (or of clips: videos / frame folders) or of a saved ``.npz``.
+
+    ``keep_features`` keeps the feature rows of a folder (what KID needs; a ``.npz`` has none).
 
     Clips shorter than the extractor's frame count are left out; their names are logged as a warning.
     """
@@ -59,11 +62,18 @@ def folder_stats(path, extractor, *, clips: bool, rank: int = 0, world: int = 1,
     from .metrics.frechet import GaussianStats
     from .schema import load_frame
     from .video import IMAGE_SUFFIXES, load_clip
-    from .video_stats import feature_statistics
+    from .video_stats import extractor_identity, feature_statistics
 
     path = Path(path)
     if path.suffix == ".npz":
-        return GaussianStats.load(path)
+        stats = GaussianStats.load(path)
+        if stats.foreign:   # a pytorch-fid / clean-fid file says nothing of its features: the user vouches
+            identity = extractor_identity(extractor)
+            stats.protocol = {**identity, "assumed": True}
+            logging.getLogger("vatools.stats").warning(
+                "%s: pytorch-fid/clean-fid statistics (mu, sigma) carry no protocol and no count; assuming they "
+                "were computed under %s with these weights", path, identity.get("name"))
+        return stats
     if not path.is_dir():
         raise MissingFileError("expected a folder or a .npz statistics file", path=str(path))
     if clips:
@@ -76,7 +86,7 @@ def folder_stats(path, extractor, *, clips: bool, rank: int = 0, world: int = 1,
     loaded = [(p.name, (lambda p=p: load_clip(p, frames)) if clips else (lambda p=p: load_frame(p))) for p in items]
     result = feature_statistics(loaded, extractor, kind="clips" if clips else "images",
                                 frames=getattr(extractor, "frames", None), batch_size=batch_size, rank=rank,
-                                world=world, desc=path.name)
+                                world=world, keep_features=keep_features, desc=path.name)
     if result.skipped:
         logging.getLogger("vatools.stats").warning("%s: %d clips left out: %s", path, len(result.skipped),
                                                    "; ".join(f"{n}: {why}" for n, why in result.skipped[:5]))

@@ -18,6 +18,9 @@ def add_parser(sub) -> None:
     p.add_argument("--frames", type=int, default=8, help="future frames per sample (default 8)")
     p.add_argument("--device", default="auto", help="feature extraction device (auto: cuda if available)")
     p.add_argument("--out", required=True, help="the .npz file to write")
+    p.add_argument("--format", choices=("vatools", "pytorch-fid"), default="vatools",
+                   help="vatools: mergeable, protocol-checked statistics (default); pytorch-fid: mu and sigma only, "
+                        "what pytorch-fid and clean-fid read")
     p.set_defaults(func=run)
 
 
@@ -37,7 +40,7 @@ def run(args) -> int:
                                 metadata={"dataset": loader.name, "split": dataset_split(args)}, rank=rank, world=world)
     if rank != 0:
         return 0
-    result.stats.save(args.out)
+    result.stats.save(args.out, format=args.format)
     print(f"{args.out}: {result.stats.n} feature vectors of dimension {result.stats.dim} ({args.protocol})")
     if result.skipped:
         print(f"{len(result.skipped)} samples left out (fewer than {frames} future frames), e.g. "
