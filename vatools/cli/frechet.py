@@ -29,8 +29,8 @@ def run(args) -> int:
     import warnings
 
     from vatools.distributed import folder_stats, init_from_env
-    from vatools.features import fid_inception, i3d_tfhub
     from vatools.errors import VatoolsError
+    from vatools.features import fid_inception, i3d_tfhub
     from vatools.metrics.frechet import frechet_distance, kid
 
     if args.kid and any(str(p).endswith(".npz") for p in (args.real, args.fake)):
