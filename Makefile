@@ -27,7 +27,7 @@ $(VENV)/.torch-ready: | $(PY)
 	touch $@
 
 $(VENV)/.demo-ready: pyproject.toml $(VENV)/.torch-ready
-	$(PIP) install -e ".[torch,plot]"
+	$(PIP) install -e ".[torch,plot,video]"
 	touch $@
 
 $(VENV)/.system-ready: | $(PY)
@@ -42,7 +42,7 @@ $(VENV)/.system-ready: | $(PY)
 	touch $@
 
 $(VENV)/.test-ready: pyproject.toml $(VENV)/.torch-ready $(VENV)/.system-ready
-	$(PIP) install -e ".[torch,plot,test,wan,viz3d]"
+	$(PIP) install -e ".[torch,plot,video,test,wan,viz3d]"
 	touch $@
 
 $(WHEELS)/.ready:

@@ -214,6 +214,11 @@ def test_report_html_links_tables_and_plots(two_runs):
         assert (run / ref).is_file(), ref
     assert "tables/planning.md" in parser.refs and "plots/horizon.png" in parser.refs
     assert any(r.startswith("plots/bev_") for r in parser.refs)
+    # tables are HTML tables (no Markdown in <pre>); every metric is listed once, fractions in %
+    assert '<table class="paper">' in page and "<pre>" not in page
+    assert page.count('<th scope="row">L2@1s</th>') == 1 and page.count('<th scope="row">l2_at_1s</th>') == 1
+    row = page.split('<th scope="row">collision_at_1s</th>')[1].split("</tr>")[0]
+    assert "<td>%</td>" in row and "<td>fraction</td>" not in page
 
 
 def test_report_renders_in_headless_chromium(two_runs, tmp_path):
@@ -299,3 +304,40 @@ def test_gloo_two_process_statistics_equal_one_process(tmp_path):
     # same features, merged in another order: equal to float64 rounding
     np.testing.assert_allclose(got["mean"], single.mean, rtol=0, atol=1e-12)
     np.testing.assert_allclose(got["m2"], single.m2, rtol=0, atol=1e-11)
+
+
+def test_report_video_is_h264_and_plays_in_headless_chromium(tmp_path):
+    # a joint run's report links an H.264 clip of GT beside generated frames; OpenCV decodes it frame for
+    # frame and headless Chromium's <video> element loads it and reports its duration
+    import shutil
+
+    from vatools.video import load_clip
+
+    evaluate("ground_truth", "synthetic", mode="joint", dataset_options=SYN, out=tmp_path / "gt", consistency=False,
+             video_quality=False)
+    clips = sorted((tmp_path / "gt" / "videos").glob("*.mp4"))
+    assert len(clips) == 1
+    page = (tmp_path / "gt" / "report.html").read_text()
+    assert f'<video controls loop muted src="videos/{clips[0].name}">' in page
+    import av
+
+    with av.open(str(clips[0])) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264" and stream.codec_context.pix_fmt == "yuv420p"
+    frames = load_clip(clips[0])
+    assert len(frames) == 8 and frames[0].shape[1] % 2 == 0
+    # the oracle's generated frames are the GT frames: the two halves agree up to compression
+    left, right = frames[0][:, :frames[0].shape[1] // 2], frames[0][:, frames[0].shape[1] // 2:]
+    assert np.abs(left.astype(int) - right.astype(int)).mean() < 4
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium is not installed (make test installs it where apt-get is available)")
+    probe = tmp_path / "gt" / "probe.html"
+    probe.write_text(f'<video id="v" muted src="videos/{clips[0].name}"></video><p id="d">none</p><script>'
+                     'const v = document.getElementById("v"); v.addEventListener("loadedmetadata", () => '
+                     '{ document.getElementById("d").textContent = "duration " + v.duration; });</script>')
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--autoplay-policy="
+                          "no-user-gesture-required", "--virtual-time-budget=10000", "--dump-dom", probe.as_uri()],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    duration = float(dom.split('<p id="d">duration ')[1].split("<")[0])
+    assert duration == pytest.approx(8 * 0.5, abs=0.6)   # 8 frames at 2 Hz

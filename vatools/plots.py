@@ -95,18 +95,37 @@ def video_strip(sample: Sample, prediction: Prediction, path=None, max_frames: i
     return _save(fig, path)
 
 
+#: what the reported collision number counts, by PlanningConventions.collision_counting
+COLLISION_LABEL = {"per_step": "collision at t (%)", "average_to_t": "collision, mean of steps to t (%)",
+                   "any_to_t": "collision, any step to t (%)"}
+
+
 def horizon_curves(runs: Sequence[tuple[str, dict]], path=None):
-    """L2 (m) and collision rate (%) at each horizon of the headline planning protocol, per run."""
+    """L2 (m) and collision rate (%) at each horizon of the headline planning protocol, one line per run.
+
+    Ticks at the scored horizons, both axes from 0, the collision definition of the protocol in its label.
+    """
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3))
+    ticks: set = set()
     for label, summary in runs:
         m = summary["metrics"]
         hs = sorted(float(k[3:-1]) for k in m if k.startswith("L2@") and k.endswith("s"))
+        ticks.update(hs)
         a1.plot(hs, [m[f"L2@{h:g}s"]["value"] for h in hs], "o-", label=label)
         a2.plot(hs, [100 * m[f"Col@{h:g}s"]["value"] for h in hs], "o-", label=label)
-    protocol = runs[0][1]["protocols"]["planning"]["name"] if runs else ""
+    planning = runs[0][1]["protocols"]["planning"] if runs else {}
+    protocol = planning.get("name", "")
+    counting = (planning.get("conventions") or {}).get("collision_counting", "any_to_t")
     a1.set(xlabel="horizon (s)", ylabel="L2 (m)", title=f"L2 ({protocol})")
-    a2.set(xlabel="horizon (s)", ylabel="collision (%)", title=f"collision ({protocol})")
+    a2.set(xlabel="horizon (s)", ylabel=COLLISION_LABEL.get(counting, "collision (%)"),
+           title=f"collision ({protocol})")
+    for ax in (a1, a2):
+        ax.set_xticks(sorted(ticks))
+        ax.set_ylim(bottom=0)
+        top = ax.get_ylim()[1]
+        if top <= 0:
+            ax.set_ylim(0, 1)
     a1.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)

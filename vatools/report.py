@@ -2,7 +2,9 @@
 
 ``write_report`` writes ``tables/summary.md`` and the paper layouts that apply (``tables/<layout>.md``), the
 horizon curves, bird's-eye plots of a few samples (the first two and the two with the largest L2 at the
-longest horizon) and a video strip when the model returned video, then the HTML page linking them all.
+longest horizon) and, when the model returned video, a strip and an H.264 clip of GT beside generated
+frames (``videos/``, played by every browser; needs the ``video`` extra), then the HTML page: the same
+tables as HTML, the headline numbers, every metric once with its unit (fractions shown in %) and protocol.
 """
 
 from __future__ import annotations
@@ -54,10 +56,11 @@ def write_report(out, result, samples=None, predictions=None) -> Path:
                                                               metric_rows, digits=4) + "\n")
     tables = {}
     for layout in applicable_layouts(summary):
-        text = render_table(build_table([(label, summary)], layout), "md")
-        atomic_write(out / "tables" / f"{layout}.md", text)
-        tables[layout] = text
-    images = []
+        table = build_table([(label, summary)], layout)
+        atomic_write(out / "tables" / f"{layout}.md", render_table(table, "md"))
+        tables[layout] = render_table(table, "html")
+    images: list = []
+    videos: list = []
     if "L2@1s" in summary["metrics"]:
         images.append(("L2 and collision against the horizon",
                        plots.horizon_curves([(label, summary)], out / "plots" / "horizon.png")))
@@ -74,26 +77,92 @@ def write_report(out, result, samples=None, predictions=None) -> Path:
             t = with_video[0]
             images.append((f"GT vs generated future of {t}",
                            plots.video_strip(samples[t], predictions[t], out / "plots" / plot_name(t, "video"))))
-    page = _html(summary, metric_rows, tables, images, out)
+            videos.append(_side_by_side_video(samples[t], predictions[t], out / "videos" / f"{safe_name(t)}.mp4"))
+    page = _html(summary, metric_rows, tables, images, out, videos)
     return atomic_write(out / "report.html", page)
 
 
-def _html(summary, metric_rows, tables, images, out: Path) -> str:
+def _side_by_side_video(sample, prediction, path: Path):
+    """``(caption, path or None, note)``: GT (left) beside generated (right) future frames as H.264."""
+    import numpy as np
+
+    from .errors import MissingExtraError
+    from .schema import load_frame
+    from .video import load_clip, write_h264
+
+    caption = f"GT (left) and generated (right) future of {sample.token}"
+    gt = [load_frame(f) for f in sample.future_frames]
+    gen = load_clip(prediction.video, len(gt))
+    n = min(len(gt), len(gen))
+    if n == 0:
+        return caption, None, "no frames to show"
+    h = min(gt[0].shape[0], gen[0].shape[0])
+    frames = [np.concatenate([gt[k][:h], gen[k][:h]], axis=1) for k in range(n)]
+    try:
+        return caption, write_h264(path, frames, fps=1.0 / sample.frame_dt_s), ""
+    except MissingExtraError as exc:
+        return caption, None, str(exc)
+
+
+def _headline_keys(metrics: dict) -> list[str]:
+    """The keys that repeat another key's value under a paper's name (``L2@1s`` …): the headline table."""
+    return [k for k in metrics if k.startswith(("L2@", "Col@"))]
+
+
+def _shown(value, unit):
+    """The value as displayed, with its display unit: fractions become %."""
+    if value is None:
+        return "–", unit or ""
+    if unit == "fraction":
+        return f"{100 * value:.2f}", "%"
+    return f"{value:.4f}", unit or ""
+
+
+def _html(summary, metric_rows, tables, images, out: Path, videos=()) -> str:
     e = html.escape
     ds = summary["dataset"]
+    model = summary["model"]
+    mode = (summary.get("config") or {}).get("mode")
+    checkpoint = model.get("checkpoint")
+    title = (f"{model.get('label') or model['name']}" + (f" ({mode})" if mode else "")
+             + f" on {ds['name']}" + (f" / {ds['split']}" if ds.get("split") else ""))
     parts = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
-             f"<title>vatools run: {e(summary['model']['name'])} on {e(str(ds['name']))}</title>",
-             "<style>body{font-family:sans-serif;max-width:980px;margin:2em auto}table{border-collapse:collapse}"
-             "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}td:first-child{text-align:left}"
-             "img{max-width:100%}</style></head><body>",
-             f"<h1>{e(summary['model']['name'])} on {e(str(ds['name']))}"
-             f"{' / ' + e(str(ds['split'])) if ds.get('split') else ''}</h1>",
-             f"<p>{ds['num_samples']} samples; vatools {e(str(summary.get('vatools_version')))}; "
-             f"created {e(str(summary.get('created_utc')))}.</p>"]
+             f"<title>vatools run: {e(title)}</title>",
+             "<style>body{font-family:sans-serif;max-width:980px;margin:2em auto}table{border-collapse:collapse;"
+             "margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}"
+             "th[scope=row],td:first-child{text-align:left}caption{caption-side:bottom;text-align:left;"
+             "font-size:0.85em;color:#444;padding-top:4px}img,video{max-width:100%}</style></head><body>",
+             f"<h1>{e(title)}</h1>",
+             f"<p>{ds['num_samples']} samples; model {e(model['name'])} {e(str(model.get('version') or ''))}"
+             + (f", checkpoint {e(str(checkpoint))} (sha256 {e(str(model.get('checkpoint_sha256'))[:12])}…)"
+                if checkpoint else "")
+             + (", privileged (saw the ground truth)" if model.get("privileged") else "")
+             + f"; vatools {e(str(summary.get('vatools_version')))}; created {e(str(summary.get('created_utc')))}.</p>"]
+    metrics = summary["metrics"]
+    headline = _headline_keys(metrics)
+    if headline or "pdms" in metrics:
+        parts += ["<h2>Headline numbers</h2>", "<table><thead><tr><th>metric</th><th>value</th><th>unit</th>"
+                  "<th>n</th><th>protocol</th></tr></thead><tbody>"]
+        for k in headline + (["pdms"] if "pdms" in metrics else []):
+            v = metrics[k]
+            shown, unit = _shown(v.get("value"), v.get("unit"))
+            parts.append(f"<tr><th scope=\"row\">{e(k)}</th><td>{shown}</td><td>{e(unit)}</td>"
+                         f"<td>{v.get('n')}</td><td>{e(str(protocol_name(v)))}</td></tr>")
+        parts.append("</tbody></table>")
     if tables:
         parts.append("<h2>Tables</h2>")
-        for layout, text in tables.items():
-            parts.append(f"<h3><a href=\"tables/{layout}.md\">{e(layout)}</a></h3><pre>{e(text)}</pre>")
+        for layout, table_html in tables.items():
+            parts.append(f"<h3>{e(layout)} <small>(<a href=\"tables/{layout}.md\">Markdown</a>)</small></h3>")
+            parts.append(table_html)
+    if videos:
+        parts.append("<h2>Videos</h2>")
+        for caption, path, note in videos:
+            if path is None:
+                parts.append(f"<p>{e(caption)}: {e(note)}</p>")
+                continue
+            rel = Path(path).relative_to(out).as_posix()
+            parts.append(f"<figure><video controls loop muted src=\"{e(rel)}\"></video>"
+                         f"<figcaption>{e(caption)} (<a href=\"{e(rel)}\">{e(rel)}</a>)</figcaption></figure>")
     if images:
         parts.append("<h2>Plots</h2>")
         for caption, path in images:
@@ -113,13 +182,16 @@ def _html(summary, metric_rows, tables, images, out: Path) -> str:
         parts.append("<h2>Skipped</h2><ul>")
         parts += [f"<li>{e(k)}: {e(str(v))}</li>" for k, v in summary["skipped"].items()]
         parts.append("</ul>")
-    parts += ["<h2>All metrics</h2>", "<table>",
-              "<tr><th>metric</th><th>value</th><th>unit</th><th>n</th><th>protocol</th></tr>"]
+    parts += ["<h2>All metrics</h2>", "<p>Each metric once (the headline names above repeat some of these "
+              "values); fractions in %.</p>", "<table><thead><tr><th>metric</th><th>value</th><th>unit</th><th>n</th>"
+              "<th>protocol</th></tr></thead><tbody>"]
     for name, value, unit, n, protocol in metric_rows:
-        shown = "–" if value is None else f"{value:.4f}"
-        parts.append(f"<tr><td>{e(name)}</td><td>{shown}</td><td>{e(unit)}</td><td>{n}</td>"
+        if name in headline:
+            continue
+        shown, unit = _shown(value, unit)
+        parts.append(f"<tr><th scope=\"row\">{e(name)}</th><td>{shown}</td><td>{e(unit)}</td><td>{n}</td>"
                      f"<td>{e(str(protocol))}</td></tr>")
-    parts.append("</table>")
+    parts.append("</tbody></table>")
     parts.append("<h2>Files</h2><ul>")
     files = ["tables/summary.md", "summary.json", "config.json", "per_sample.parquet", "predictions.parquet"]
     if (out / "tables" / "pdms_navsim.csv").exists():

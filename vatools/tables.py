@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from .errors import ConfigError
 
-FORMATS = ("md", "latex", "csv")
+FORMATS = ("md", "latex", "csv", "html")
 EFFICIENCY_CAPTION = "Inference efficiency"
 
 
@@ -281,7 +281,11 @@ def csv_safe(text) -> str:
 
 
 def render_table(table: PaperTable, fmt: str = "md") -> str:
-    r"""``table`` as Markdown (best in bold, caption below), LaTeX (booktabs, ``\textbf``) or CSV."""
+    r"""``table`` as Markdown, LaTeX, CSV or HTML.
+
+    Markdown: best in bold, caption below; LaTeX: booktabs, ``\textbf``; HTML: a ``<table>`` with its
+    caption, a header row, best cells in ``<strong>`` and one row per run.
+    """
     if fmt not in FORMATS:
         raise ConfigError(f"unknown format {fmt!r}; expected one of {FORMATS}")
 
@@ -300,6 +304,18 @@ def render_table(table: PaperTable, fmt: str = "md") -> str:
         for r in table.rows:
             w.writerow([csv_safe(r[0]), *["" if v is None else repr(float(v)) for v in r[1:]]])
         return buf.getvalue()
+    if fmt == "html":
+        import html
+
+        e = html.escape
+        lines = ['<table class="paper">', f"<caption>{e(table.caption)}</caption>",
+                 "<thead><tr>" + "".join(f"<th>{e(str(h))}</th>" for h in table.header) + "</tr></thead>", "<tbody>"]
+        for i, r in enumerate(table.rows):
+            cells = [f"<th scope=\"row\">{e(str(r[0]))}</th>"]
+            cells += [f"<td>{cell(i, j, v, '<strong>', '</strong>')}</td>" for j, v in enumerate(r) if j]
+            lines.append("<tr>" + "".join(cells) + "</tr>")
+        lines += ["</tbody>", "</table>"]
+        return "\n".join(lines) + "\n"
     if fmt == "md":
         rows = [[cell(i, j, v, "**", "**").replace("|", "\\|") for j, v in enumerate(r)]
                 for i, r in enumerate(table.rows)]

@@ -46,3 +46,40 @@ def load_clip(video, max_frames: int | None = None) -> list[np.ndarray]:
     if not frames and stop != 0:
         raise MediaError("cannot decode any frame", path=str(path))
     return frames
+
+
+def write_h264(path, frames, fps: float = 2.0) -> Path:
+    """Write ``uint8 (H, W, 3)`` RGB ``frames`` as an H.264 MP4 that browsers play (PyAV's bundled FFmpeg).
+
+    yuv420p (the profile every browser decodes) needs even sizes: odd frames are padded by one black row or
+    column. ``+faststart`` puts the index first, so a page can start playing before the file is loaded. The
+    file is written next to ``path`` and moved into place. Needs the ``video`` extra.
+    """
+    try:
+        import av
+    except ImportError as exc:
+        from .errors import MissingExtraError
+        raise MissingExtraError('browser-playable videos need PyAV: pip install "vatools[video]"') from exc
+    frames = [np.asarray(f, np.uint8) for f in frames]
+    if not frames or any(f.ndim != 3 or f.shape[2] != 3 or f.shape != frames[0].shape for f in frames):
+        raise MediaError("expected equal-sized (H, W, 3) frames", path=str(path))
+    h, w = frames[0].shape[:2]
+    H, W = h + h % 2, w + w % 2
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part.mp4")
+    from fractions import Fraction
+
+    with av.open(str(tmp), mode="w", options={"movflags": "+faststart"}) as container:
+        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+        stream.width, stream.height, stream.pix_fmt = W, H, "yuv420p"
+        stream.options = {"crf": "20", "preset": "medium"}
+        for f in frames:
+            padded = np.zeros((H, W, 3), np.uint8)
+            padded[:h, :w] = f
+            for packet in stream.encode(av.VideoFrame.from_ndarray(padded, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    os.replace(tmp, path)
+    return path

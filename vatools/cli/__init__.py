@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: top-level modules of the optional dependencies -> the extra that installs them
 EXTRA_OF = {"torch": "torch", "safetensors": "torch", "matplotlib": "plot", "ray": "ray", "trimesh": "viz3d",
-            "open3d": "viz3d", "diffusers": "wan", "transformers": "wan", "accelerate": "wan"}
+            "open3d": "viz3d", "av": "video", "diffusers": "wan", "transformers": "wan", "accelerate": "wan"}
 
 
 def missing_extra(exc: ModuleNotFoundError) -> str | None:

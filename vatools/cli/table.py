@@ -12,7 +12,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("table", help="paper-layout tables of run directories (RUN_DIR or RUN_DIR=label)")
     p.add_argument("runs", nargs="+", help="run directories, each optionally =label")
     p.add_argument("--layout", default="planning", choices=tuple(layouts()), help="the table layout")
-    p.add_argument("--format", default="md", choices=FORMATS, help="Markdown, LaTeX (booktabs) or CSV")
+    p.add_argument("--format", default="md", choices=FORMATS, help="Markdown, LaTeX (booktabs), CSV or an HTML table")
     p.add_argument("--protocol", default=None, help="a secondary planning preset of the runs to show (e.g. "
                                                     "uniad_legacy of a --planning all run)")
     p.add_argument("--allow-different-tokens", action="store_true",
