@@ -49,3 +49,29 @@ def test_warnings_take_one_line():
     # the CLI installs this formatter and routes warnings through logging ("WARNING py.warnings: ...")
     line = cli._one_line_warning(RuntimeWarning("n = 10 <= d = 16"), RuntimeWarning, "/x/frechet.py", 300)
     assert line == "RuntimeWarning: n = 10 <= d = 16"
+
+
+def test_every_option_has_help_and_every_subcommand_an_example_that_parses():
+    import re
+    import shlex
+
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, command in sub.choices.items():
+        assert command.epilog and command.epilog.startswith("example: "), name
+        for action in command._actions:
+            assert action.help or action.dest == "help", (name, action.option_strings or action.dest)
+        # the example (and its "(or: ...)" alternative) is a valid command line
+        for line in re.split(r"\s+\(or: ", command.epilog[len("example: "):].rstrip(")")):
+            words = shlex.split(line.split("  (then")[0])
+            assert words[0] == "vatools" and words[1] == name
+            parser.parse_args(words[1:])
+
+
+def test_did_you_mean_for_subcommands_and_choices(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["evalute"])
+    assert exit_.value.code == 2 and "did you mean 'evaluate'?" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["table", "run", "--layout", "planing"])
+    assert "did you mean 'planning'?" in capsys.readouterr().err

@@ -236,3 +236,9 @@ def test_cli_fid_with_kid_and_a_pytorch_fid_reference(tmp_path, capsys, monkeypa
     assert capsys.readouterr().out.startswith(f"FID {fd(real, fake):.4f} ")
     assert main(["fid", str(tmp_path / "ref.npz"), str(tmp_path / "fake"), "--kid"]) == 2
     assert "--kid needs the feature rows" in capsys.readouterr().err
+    # `vatools stats FOLDER`: the folder's statistics, in vatools' format or pytorch-fid's
+    for fmt in ("vatools", "pytorch-fid"):
+        assert main(["stats", str(tmp_path / "real"), "--out", str(tmp_path / f"{fmt}.npz"), "--format", fmt]) == 0
+        back = GaussianStats.load(tmp_path / f"{fmt}.npz")
+        assert back.foreign == (fmt == "pytorch-fid") and np.allclose(back.mean, real.mean, rtol=1e-12)
+        assert np.allclose(back.cov, real.cov, rtol=1e-12)

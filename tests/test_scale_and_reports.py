@@ -236,8 +236,12 @@ def test_report_renders_in_headless_chromium(two_runs, tmp_path):
                    capture_output=True, timeout=120, check=True)
     img = cv2.imread(str(shot))
     assert img is not None and img.shape[:2] == (2400, 1000)
-    # the plots were loaded and drawn: matplotlib's default blue line and the agents' blue boxes are there
-    blue = np.all(np.abs(img.astype(int) - (180, 119, 31)) < 30, axis=-1) | \
+    # the plots were loaded and drawn: the model's palette colour (its horizon curve) and the agents' blue
+    from vatools.plots import model_colours
+
+    rgb = model_colours(["constant_velocity"])["constant_velocity"]
+    bgr = tuple(int(rgb[i:i + 2], 16) for i in (5, 3, 1))
+    blue = np.all(np.abs(img.astype(int) - bgr) < 30, axis=-1) | \
         np.all(np.abs(img.astype(int) - (165, 111, 74)) < 30, axis=-1)
     assert blue.sum() > 200
 
@@ -341,3 +345,48 @@ def test_report_video_is_h264_and_plays_in_headless_chromium(tmp_path):
                          capture_output=True, text=True, timeout=120, check=True).stdout
     duration = float(dom.split('<p id="d">duration ')[1].split("<")[0])
     assert duration == pytest.approx(8 * 0.5, abs=0.6)   # 8 frames at 2 Hz
+
+
+def test_index_of_runs_compares_only_runs_on_one_token_list(two_runs, tmp_path):
+    from vatools.report import write_index
+
+    cv, gt = (read_run(two_runs / m).summary for m in ("constant_velocity", "ground_truth"))
+    other = json.loads(json.dumps(cv))
+    other["dataset"]["token_list_sha256"] = "0" * 64          # a run on other samples: its own group
+    page = write_index(two_runs, [("cv", cv, "constant_velocity"), ("gt", gt, "ground_truth"),
+                                  ("cv elsewhere", other, "constant_velocity")]).read_text()
+    parser = _Links()
+    parser.feed(page)
+    assert "constant_velocity/report.html" in parser.refs and "ground_truth/report.html" in parser.refs
+    groups = page.split("<h2>")[1:]
+    assert len(groups) == 2
+    first, second = groups
+    assert '<table class="paper">' in first and '<th scope="row">cv</th>' in first and \
+        '<th scope="row">gt †</th>' in first
+    assert '<th scope="row">cv elsewhere</th>' in second and '<th scope="row">gt' not in second
+
+
+def test_plot_overlays_runs_and_marks_a_collision(two_runs):
+    from vatools.cli import main
+    from vatools.plots import bev_plot, model_colours
+    from vatools.registry import open_dataset
+
+    assert main(["plot", str(two_runs / "constant_velocity"), f"{two_runs / 'ground_truth'}=Oracle",
+                 "--format", "pdf"]) == 0
+    assert (two_runs / "constant_velocity" / "plots" / "horizon_compare.pdf").read_bytes()[:5] == b"%PDF-"
+    colours = model_colours(["constant_velocity", "Oracle"])
+    assert len(set(colours.values())) == 2 and colours == model_colours(["constant_velocity", "Oracle"])
+    run = read_run(two_runs / "constant_velocity")
+    row = next(r for r in run.per_sample if r["collision_any"])
+    sample = next(s for s in open_dataset("synthetic", **SYN) if s.token == row["token"])
+    from vatools.io import read_predictions
+
+    pred = read_predictions(two_runs / "constant_velocity" / "predictions.parquet")[row["token"]]
+    fig = bev_plot(sample, pred, row, conventions=run.summary["protocols"]["planning"]["conventions"])
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "colliding ego box and agent" in labels and "ego box 4.084 × 1.85 m" in labels
+    first = min(float(k[len("collision_"):-1]) for k, v in row.items()
+                if k.startswith("collision_") and k.endswith("s") and k != "collision_any" and v)
+    assert any(t.get_text() == f"collision at +{first:g} s" for t in ax.texts)
+    assert ax.get_xlabel() == "y (m), left positive"

@@ -8,7 +8,6 @@ directories, ``tables.md``, ``universe_tables.md`` and ``index.html``. Text goes
 
 from __future__ import annotations
 
-import html
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -72,6 +71,7 @@ def run_demo(out="vatools-demo", *, scenes: int = 64, seed: int = 0, planning="v
         emit(f"  FVD (fvd_tfhub_8f):     GT vs GT {vq['fvd'][0]:.1f}, GT vs blurred+noisy {vq['fvd'][1]:.1f}")
     except WeightsError as exc:
         emit(f"FID/FVD skipped: {exc}")
+    _write_index(out, runs)
     emit(f"run directories under {out}/, paper tables in {out / 'tables.md'}, reports in {out / 'index.html'} "
          f"({time.perf_counter() - started:.1f} s)")
     return out
@@ -100,17 +100,26 @@ def _universe(out: Path, dataset: dict, consistency_samples: int, gt_video, emit
                  consistency + "\n## efficiency\n\n" + efficiency)
 
 
+def _write_index(out: Path, runs) -> None:
+    """``index.html``: the comparison tables of the demo's runs (one group per token list) and their reports."""
+    from .report import write_index
+    from .results import read_run
+
+    folders = [*(label for label, _ in runs), "ground_truth_video", *(run[3] for run in UNIVERSE_RUNS)]
+    indexed = []
+    for folder in folders:
+        if (out / folder / "summary.json").is_file():
+            summary = read_run(out / folder).summary
+            indexed.append((run_label(summary), summary, folder))
+    write_index(out, indexed, title="vatools demo")
+
+
 def _write_tables(out: Path, runs) -> None:
-    """``tables.md`` (the paper layouts of the demo's runs) and ``index.html`` linking each run's report."""
+    """``tables.md``: the paper layouts of the demo's runs."""
     parts = []
     for layout in ("planning", "navsim", "efficiency"):
         parts.append(f"## {layout}\n\n" + render_table(build_table(runs, layout), "md"))
     atomic_write(out / "tables.md", "\n".join(parts))
-    folders = [*(label for label, _ in runs), "ground_truth_video", *(run[3] for run in UNIVERSE_RUNS)]
-    links = "".join(f'<li><a href="{html.escape(m)}/report.html">{html.escape(m)}</a></li>' for m in folders)
-    atomic_write(out / "index.html", "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-                 "<title>vatools demo</title></head><body><h1>vatools demo</h1>"
-                 f"<p><a href=\"tables.md\">paper tables</a></p><ul>{links}</ul></body></html>\n")
 
 
 def degrade(frames: np.ndarray, seed: int = 0) -> np.ndarray:

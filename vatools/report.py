@@ -65,12 +65,14 @@ def write_report(out, result, samples=None, predictions=None) -> Path:
         images.append(("L2 and collision against the horizon",
                        plots.horizon_curves([(label, summary)], out / "plots" / "horizon.png")))
     by_row = {r["token"]: r for r in rows}
+    conventions = (summary.get("protocols", {}).get("planning") or {}).get("conventions")
     if samples:
         for token in _pick_tokens(rows):
             if token in samples:
                 p = (predictions or {}).get(token)
                 images.append((f"sample {token}", plots.bev_plot(samples[token], p, by_row.get(token),
-                                                                  out / "plots" / plot_name(token))))
+                                                                  out / "plots" / plot_name(token),
+                                                                  conventions=conventions)))
         with_video = [t for t in _pick_tokens(rows) if predictions and t in predictions and
                       predictions[t].video is not None and samples[t].future_frames]
         if with_video:
@@ -130,7 +132,7 @@ def _html(summary, metric_rows, tables, images, out: Path, videos=()) -> str:
              f"<title>vatools run: {e(title)}</title>",
              "<style>body{font-family:sans-serif;max-width:980px;margin:2em auto}table{border-collapse:collapse;"
              "margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}"
-             "th[scope=row],td:first-child{text-align:left}caption{caption-side:bottom;text-align:left;"
+             "th[scope=row],td:first-child,thead th:first-child{text-align:left}caption{caption-side:bottom;text-align:left;"
              "font-size:0.85em;color:#444;padding-top:4px}img,video{max-width:100%}</style></head><body>",
              f"<h1>{e(title)}</h1>",
              f"<p>{ds['num_samples']} samples; model {e(model['name'])} {e(str(model.get('version') or ''))}"
@@ -199,3 +201,43 @@ def _html(summary, metric_rows, tables, images, out: Path, videos=()) -> str:
     parts += [f"<li><a href=\"{f}\">{f}</a></li>" for f in files]
     parts.append("</ul></body></html>")
     return "\n".join(parts) + "\n"
+
+
+def write_index(out, runs, *, title: str = "vatools runs") -> Path:
+    """``index.html`` of a folder of runs: one comparison table per layout and group of comparable runs.
+
+    ``runs`` are ``(label, summary, folder)`` with ``folder`` relative to ``out``. Runs compare only on the same
+    dataset, split and token list (as every table requires), so each such group gets its own tables; every
+    run links to its report.
+    """
+    from .tables import _describe, _token_set
+
+    out = Path(out)
+    e = html.escape
+    groups: dict = {}
+    for label, summary, folder in runs:
+        groups.setdefault(_token_set(summary), []).append((label, summary, folder))
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', f"<title>{e(title)}</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;"
+             "margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}"
+             "th[scope=row],thead th:first-child{text-align:left}caption{caption-side:bottom;text-align:left;font-size:0.85em;"
+             "color:#444;padding-top:4px}</style></head><body>", f"<h1>{e(title)}</h1>"]
+    for members in groups.values():
+        parts.append(f"<h2>{e(_describe(members[0][1]))}</h2>")
+        parts.append("<p>Reports: " + ", ".join(f'<a href="{e(folder)}/report.html">{e(label)}</a>'
+                                                for label, _, folder in members) + "</p>")
+        pairs = [(label, summary) for label, summary, _ in members]
+        for layout, spec in layouts().items():
+            if spec is None or layout == "conventions":
+                continue
+            with_values = [(label, s) for label, s in pairs if any(c.key in s["metrics"] for c in spec.columns)]
+            if not with_values:
+                continue
+            try:
+                table = build_table(with_values, layout)
+            except ValueError as exc:     # e.g. runs under different protocols: say so instead of mixing them
+                parts.append(f"<p>{e(layout)}: not tabulated ({e(str(exc))})</p>")
+                continue
+            parts += [f"<h3>{e(layout)}</h3>", render_table(table, "html")]
+    parts.append("</body></html>")
+    return atomic_write(out / "index.html", "\n".join(parts) + "\n")

@@ -8,7 +8,8 @@ def add_parser(sub) -> None:
     from vatools.metrics import protocols
 
     p = sub.add_parser("navsim", help="NAVSIM tools (`vatools navsim cache`)")
-    actions = p.add_subparsers(dest="navsim_command", required=True, metavar="ACTION")
+    actions = p.add_subparsers(dest="navsim_command", required=True, metavar="ACTION",
+                               help="cache: build the PDMS scene cache of a split")
     c = actions.add_parser("cache", help="precompute per-token PDMS scene files so that PDMS is rescored in seconds")
     c.add_argument("--root", required=True, help="the OpenScene data root (navsim_logs/, sensor_blobs/, pdms_maps/)")
     c.add_argument("--split", default="test", help="the data split folder (default test, navtest's)")

@@ -11,7 +11,10 @@ def add_parser(sub) -> None:
     """Register the subcommand on ``sub`` (the subparsers of :func:`vatools.cli.build_parser`)."""
     from vatools.metrics import protocols
 
-    p = sub.add_parser("stats", help="reference statistics of a dataset's future frames or clips")
+    p = sub.add_parser("stats", help="reference statistics of a folder of images or clips, or of a dataset's "
+                                     "future frames or clips")
+    p.add_argument("folder", nargs="?", default=None,
+                   help="a folder of images (FID protocols) or clips (FVD protocols) instead of --dataset")
     add_dataset_args(p)
     p.add_argument("--protocol", default=protocols.default("fid"),
                    choices=(*protocols.names("fid"), *protocols.names("fvd")), help="FID or FVD protocol")
@@ -34,6 +37,14 @@ def run(args) -> int:
     rank, world = init_from_env()
     fvd = args.protocol.startswith("fvd")
     extractor = (i3d_tfhub if fvd else fid_inception)(protocol=args.protocol, device=args.device)
+    if args.folder is not None:
+        from vatools.distributed import folder_stats
+
+        stats = folder_stats(args.folder, extractor, clips=fvd, rank=rank, world=world)
+        if rank == 0:
+            stats.save(args.out, format=args.format)
+            print(f"{args.out}: {stats.n} feature vectors of dimension {stats.dim} ({args.protocol})")
+        return 0
     loader = resolve_dataset(args.dataset, split=dataset_split(args), root=args.root, **dataset_options(args))
     frames = extractor.frames if fvd else args.frames
     result = dataset_statistics(loader, extractor, kind="clips" if fvd else "frames", frames=frames,

@@ -24,7 +24,8 @@ try:
 except ImportError as exc:  # the optional extra
     from ..errors import MissingExtraError
 
-    raise MissingExtraError('3-D inspection needs trimesh: pip install "vatools[viz3d]"') from exc
+    raise MissingExtraError('3-D inspection needs trimesh: pip install "vatools[mesh]" (or trimesh itself; '
+                            'the viewer window also needs the "viz3d" extra)') from exc
 
 from ..schema import Prediction, Sample
 
