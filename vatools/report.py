@@ -132,7 +132,8 @@ def _html(summary, metric_rows, tables, images, out: Path, videos=()) -> str:
              f"<title>vatools run: {e(title)}</title>",
              "<style>body{font-family:sans-serif;max-width:980px;margin:2em auto}table{border-collapse:collapse;"
              "margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}"
-             "th[scope=row],td:first-child,thead th:first-child{text-align:left}caption{caption-side:bottom;text-align:left;"
+             "th[scope=row],td:first-child,thead th:first-child{text-align:left}"
+             "caption{caption-side:bottom;text-align:left;"
              "font-size:0.85em;color:#444;padding-top:4px}img,video{max-width:100%}</style></head><body>",
              f"<h1>{e(title)}</h1>",
              f"<p>{ds['num_samples']} samples; model {e(model['name'])} {e(str(model.get('version') or ''))}"
@@ -220,7 +221,8 @@ def write_index(out, runs, *, title: str = "vatools runs") -> Path:
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', f"<title>{e(title)}</title>",
              "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;"
              "margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}"
-             "th[scope=row],thead th:first-child{text-align:left}caption{caption-side:bottom;text-align:left;font-size:0.85em;"
+             "th[scope=row],thead th:first-child{text-align:left}"
+             "caption{caption-side:bottom;text-align:left;font-size:0.85em;"
              "color:#444;padding-top:4px}</style></head><body>", f"<h1>{e(title)}</h1>"]
     for members in groups.values():
         parts.append(f"<h2>{e(_describe(members[0][1]))}</h2>")
