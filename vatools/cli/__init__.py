@@ -7,6 +7,9 @@ exit with 2, and so are the file system's refusals (a missing file, no permissio
 named) and a missing optional dependency (the extra that brings it is named); anything else is a bug and
 keeps its traceback. ``-v`` prints the traceback of a reported error too.
 
+Exit codes: 0 success; 1 findings of a check (``validate`` found problems, ``pdms-aggregate`` found rows or
+an average that disagree); 2 usage errors, bad or missing data, missing extras.
+
 Output: warnings and errors by default (Python warnings in the same one-line format as log records),
 ``-v`` adds progress notes (INFO), ``-vv`` debug detail, ``-q`` only errors and no progress display.
 """

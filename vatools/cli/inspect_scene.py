@@ -29,6 +29,6 @@ def run(args) -> int:
         try:
             view(written[0])
         except RuntimeError as exc:
-            print(f"vatools inspect: {exc}", file=sys.stderr)
-            return 1
+            print(f"vatools inspect: error: {exc}", file=sys.stderr)
+            return 2   # a missing viewer dependency: a usage error, like every missing extra
     return 0
