@@ -75,3 +75,14 @@ def test_did_you_mean_for_subcommands_and_choices(capsys):
     with pytest.raises(SystemExit):
         cli.main(["table", "run", "--layout", "planing"])
     assert "did you mean 'planning'?" in capsys.readouterr().err
+
+
+def test_an_unknown_token_suggests_the_closest(tmp_path, capsys):
+    from vatools import evaluate
+
+    evaluate("constant_velocity", "synthetic", dataset_options={"scenes": 2, "seed": 1}, out=tmp_path / "cv",
+             consistency=False, metrics=("planning",))
+    assert cli.main(["plot", str(tmp_path / "cv"), "--token", "syn-1-0000-k3"]) == 2
+    err = capsys.readouterr().err
+    assert "token 'syn-1-0000-k3' is not in the run's per_sample.parquet" in err
+    assert "did you mean" in err and "'syn-1-0000-k03'" in err.split("did you mean")[1]

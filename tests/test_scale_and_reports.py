@@ -345,6 +345,14 @@ def test_report_video_is_h264_and_plays_in_headless_chromium(tmp_path):
                          capture_output=True, text=True, timeout=120, check=True).stdout
     duration = float(dom.split('<p id="d">duration ')[1].split("<")[0])
     assert duration == pytest.approx(8 * 0.5, abs=0.6)   # 8 frames at 2 Hz
+    # the report as Chromium parsed it: its tables are table elements with rows, its video a video element
+    report = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom",
+                             (tmp_path / "gt" / "report.html").as_uri()], capture_output=True, text=True, timeout=120,
+                            check=True).stdout
+    import re
+
+    assert report.count('<table class="paper">') >= 2 and re.search(r'<tbody>\s*<tr><th scope="row">', report)
+    assert f'src="videos/{clips[0].name}"' in report
 
 
 def test_index_of_runs_compares_only_runs_on_one_token_list(two_runs, tmp_path):

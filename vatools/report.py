@@ -199,7 +199,8 @@ def _html(summary, metric_rows, tables, images, out: Path, videos=()) -> str:
     files = ["tables/summary.md", "summary.json", "config.json", "per_sample.parquet", "predictions.parquet"]
     if (out / "tables" / "pdms_navsim.csv").exists():
         files.insert(1, "tables/pdms_navsim.csv")
-    parts += [f"<li><a href=\"{f}\">{f}</a></li>" for f in files]
+    files += sorted(p.relative_to(out).as_posix() for p in (out / "scenes").glob("*.glb"))   # `vatools inspect`
+    parts += [f"<li><a href=\"{e(f)}\">{e(f)}</a></li>" for f in files]
     parts.append("</ul></body></html>")
     return "\n".join(parts) + "\n"
 

@@ -180,3 +180,17 @@ def read_run(run_dir: str | os.PathLike) -> RunResult:
     summary = json.loads(summary_path.read_text())
     rows = read_per_sample(run_dir / PER_SAMPLE) if (run_dir / PER_SAMPLE).exists() else []
     return RunResult(summary, rows, run_dir)
+
+
+def check_token(run: RunResult, token: str) -> None:
+    """Raise a ConfigError when ``token`` is not one of ``run``'s samples, naming the closest tokens."""
+    import difflib
+
+    from .errors import ConfigError
+
+    tokens = [r["token"] for r in run.per_sample]
+    if token in set(tokens):
+        return
+    close = difflib.get_close_matches(token, tokens, n=3, cutoff=0.6)
+    hint = f"; did you mean {', '.join(repr(t) for t in close)}?" if close else ""
+    raise ConfigError(f"token {token!r} is not in the run's {PER_SAMPLE} ({len(tokens)} samples){hint}")

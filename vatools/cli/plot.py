@@ -28,7 +28,7 @@ def run(args) -> int:
     from vatools.io import read_predictions
     from vatools.plots import bev_plot, horizon_curves, video_strip
     from vatools.report import plot_name
-    from vatools.results import PREDICTIONS, read_run
+    from vatools.results import PREDICTIONS, check_token, read_run
     from vatools.runner import resolve_dataset
 
     first = args.runs[0].partition("=")[0]
@@ -40,6 +40,7 @@ def run(args) -> int:
         name = "horizon" if len(args.runs) == 1 else "horizon_compare"
         written.append(horizon_curves(read_runs(args.runs), (out / name).with_suffix(suffix), dpi=args.dpi))
     else:
+        check_token(run_, args.token)
         ds = run_.summary["dataset"]
         loader = resolve_dataset(ds["name"], split=ds.get("split"), root=ds.get("root"),
                                  **dict(ds.get("options") or {}))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from ..results import PER_SAMPLE, PREDICTIONS, read_run
+from ..results import PREDICTIONS, check_token, read_run
 from ..run_dir import safe_name
 
 
@@ -30,8 +30,7 @@ def _tokens_to_export(run, token, all_collisions) -> list[str]:
         return [r["token"] for r in run.per_sample if r.get("collision_any")]
     if token is None:
         raise ConfigError("name a --token, or pass --all-collisions")
-    if token not in {r["token"] for r in run.per_sample}:
-        raise ConfigError(f"token {token!r} is not in the run's {PER_SAMPLE}")
+    check_token(run, token)
     return [token]
 
 
