@@ -10,7 +10,6 @@ acceleration (NAVSIM's caller's window is not forwarded there). Windows are clam
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from ..errors import MetricError
 from .simulation import AX, AY, HEADING
@@ -32,6 +31,8 @@ def _sg(y, window: int, order: int, deriv: int = 0, delta: float = 1.0):
     window = min(window, y.shape[-1])
     if order >= window:
         raise MetricError(f"comfort: {y.shape[-1]} samples are too few for a polynomial of order {order}")
+    from scipy.signal import savgol_filter   # deferred: scipy.signal takes ~0.8 s to import
+
     return np.round(savgol_filter(y, window, order, deriv=deriv, delta=delta, axis=-1), DECIMALS)
 
 
