@@ -104,6 +104,7 @@ print("ok")
 def test_importing_pdms_and_umeyama_stays_light():
     # `import vatools.metrics` plus PDMS and Umeyama: about 0.15 s; scipy.signal (0.8 s, used only by the
     # comfort filter when a scene is scored) and torch are not imported
-    mods = imported_after("from vatools.metrics import open_loop_metrics, pdms; from vatools.dpvo_bridge import umeyama")
+    mods = imported_after("from vatools.metrics import open_loop_metrics, pdms; "
+                          "from vatools.dpvo_bridge import umeyama")
     assert "vatools.metrics.pdms.batch" in mods and "vatools.dpvo_bridge.align" in mods
     assert not {"scipy.signal", "scipy.stats", "torch", "matplotlib"} & mods

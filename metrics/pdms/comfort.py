@@ -31,7 +31,7 @@ def _sg(y, window: int, order: int, deriv: int = 0, delta: float = 1.0):
     window = min(window, y.shape[-1])
     if order >= window:
         raise MetricError(f"comfort: {y.shape[-1]} samples are too few for a polynomial of order {order}")
-    from scipy.signal import savgol_filter   # deferred: scipy.signal takes ~0.8 s to import
+    from scipy.signal import savgol_filter  # deferred: scipy.signal takes ~0.8 s to import
 
     return np.round(savgol_filter(y, window, order, deriv=deriv, delta=delta, axis=-1), DECIMALS)
 
