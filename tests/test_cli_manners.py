@@ -32,14 +32,19 @@ def test_an_unknown_missing_module_is_a_bug_with_its_traceback(monkeypatch):
 def test_piped_progress_prints_a_line_every_tenth(monkeypatch):
     err = io.StringIO()
     monkeypatch.setattr(sys, "stderr", err)
+    clock = iter(range(0, 1000, 3))          # each item takes 3 s, more than MIN_INTERVAL_S
+    monkeypatch.setattr(progress.time, "monotonic", lambda: float(next(clock)))
     assert list(progress.progress(range(20), desc="predict cv", unit="batch")) == list(range(20))
     lines = err.getvalue().splitlines()
     # 20 items: a line at each 10 % step, i.e. after items 2, 4, ..., 20
     assert len(lines) == 10 and lines[0].startswith("predict cv: 10 % (2/20 batch") and "100 % (20/20" in lines[-1]
+    err.truncate(0)
+    err.seek(0)
+    monkeypatch.setattr(progress.time, "monotonic", lambda: 0.0)   # a loop that takes no time stays quiet
+    assert list(progress.progress(range(20), desc="fast")) == list(range(20)) and err.getvalue() == ""
     progress.set_quiet(True)
     try:
-        err.truncate(0)
-        err.seek(0)
+        monkeypatch.setattr(progress.time, "monotonic", lambda: float(next(clock)))
         assert list(progress.progress(range(5), desc="x")) == list(range(5)) and err.getvalue() == ""
     finally:
         progress.set_quiet(False)

@@ -1,7 +1,8 @@
 """Progress on stderr for long loops: a tqdm bar on a terminal, a line every ~10 % otherwise.
 
 Piped or logged runs (CI, ``nohup``, ``| tee``) get plain lines such as ``predict cv: 40 % (12/30 batch)``
-instead of silence; ``vatools -q`` (:func:`set_quiet`) turns both off.
+instead of silence, at most one per 10 % step and per :data:`MIN_INTERVAL_S` (short loops stay quiet, the
+last line always comes); ``vatools -q`` (:func:`set_quiet`) turns both off.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import time
 from tqdm import tqdm
 
 _QUIET = False
+#: the least time between two piped progress lines
+MIN_INTERVAL_S = 2.0
 
 
 def set_quiet(quiet: bool) -> None:
@@ -35,18 +38,18 @@ def progress(iterable, *, desc: str = "", unit: str = "it", total: int | None = 
 
 
 def _lines(iterable, desc: str, unit: str, total: int | None):
-    start = time.monotonic()
+    start = last = time.monotonic()
     shown = 0
     done = 0
     for item in iterable:
         yield item
         done += 1
+        now = time.monotonic()
         if total:
             tenth = done * 10 // total
-            if tenth > shown:
-                shown = tenth
-                elapsed = time.monotonic() - start
-                print(f"{desc}: {100 * done // total} % ({done}/{total} {unit}, {elapsed:.0f} s)", file=sys.stderr,
+            if tenth > shown and (now - last >= MIN_INTERVAL_S or (done == total and now - start >= MIN_INTERVAL_S)):
+                shown, last = tenth, now
+                print(f"{desc}: {100 * done // total} % ({done}/{total} {unit}, {now - start:.0f} s)", file=sys.stderr,
                       flush=True)
-    if not total and done:
+    if not total and done and time.monotonic() - start >= MIN_INTERVAL_S:
         print(f"{desc}: {done} {unit} in {time.monotonic() - start:.0f} s", file=sys.stderr, flush=True)
