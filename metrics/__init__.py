@@ -5,7 +5,8 @@ else of vatools, so its functions can be copied into or imported from any other 
 
 The main functions are exported lazily (``from vatools.metrics import open_loop_metrics`` imports only
 :mod:`.planning`): ``open_loop_metrics``, ``per_sample_metrics``, ``PlanningConventions``, ``Agents``,
-``OpenLoopAccumulator`` (open-loop planning); ``GaussianStats``, ``frechet_distance``, ``kid`` (FID/FVD
+``OpenLoopAccumulator``, ``open_loop_metrics_by_preset`` (several presets sharing their common work),
+``update_accumulators`` (open-loop planning); ``GaussianStats``, ``frechet_distance``, ``kid`` (FID/FVD
 statistics); ``pdms`` (the NAVSIM PDM Score package); ``protocols``.
 """
 
@@ -16,6 +17,7 @@ import importlib
 #: exported name -> the submodule defining it (None: the name is the submodule itself)
 _EXPORTS = {"open_loop_metrics": "planning", "per_sample_metrics": "planning", "PlanningConventions": "planning",
             "Agents": "planning", "OpenLoopAccumulator": "planning", "OpenLoopResult": "planning",
+            "open_loop_metrics_by_preset": "planning", "update_accumulators": "planning",
             "GaussianStats": "frechet", "frechet_distance": "frechet", "kid": "frechet", "pdms": None,
             "protocols": None}
 __all__ = sorted(_EXPORTS)
