@@ -455,3 +455,71 @@ def test_batches_do_not_change_a_score(monkeypatch):
     whole = [r.row() for r in pdms.score_scenes(scenes, plans)]
     monkeypatch.setattr(batch, "BATCH", 5)
     assert [r.row() for r in pdms.score_scenes(scenes, plans)] == whole
+
+
+def _v2_row(nc, dac, ddc, tlc, ep, ttc, lk, hc, ec):
+    # EPDMS = NC·DAC·DDC·TLC·(5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16, or without EC / 14
+    weighted = (5 * ep + 5 * ttc + 2 * lk + 2 * hc + (0 if ec != ec else 2 * ec)) / (14 if ec != ec else 16)
+    return [nc, dac, ddc, tlc, ep, ttc, lk, hc, ec, nc * dac * ddc * tlc * weighted]
+
+
+def _cell(v):
+    return "" if v != v else repr(float(v))
+
+
+def test_navsim_v2_one_stage_csv_reaggregates_exactly(tmp_path, capsys):
+    from vatools.cli import main
+    from vatools.metrics.pdms.navsim_csv import LAYOUTS, csv_layout, epdms_of_row, reaggregate_v2
+
+    nan = float("nan")
+    rows = {"a": _v2_row(1, 1, 1, 1, 0.8, 1, 1, 1, 1.0),       # all fine: (4 + 5 + 2 + 2 + 2) / 16 = 0.9375
+            "b": _v2_row(1, 1, 0.5, 1, 0.6, 0, 1, 1, nan),     # no predecessor: EC dropped, 0.5 · (3 + 0 + 4) / 14
+            "c": _v2_row(0, 1, 1, 1, 1, 1, 1, 1, 0.0)}         # an at-fault collision: 0
+    assert rows["a"][-1] == pytest.approx(0.9375) and rows["b"][-1] == pytest.approx(0.25) and rows["c"][-1] == 0
+    header = ",".join(["", *LAYOUTS["v2_one_stage"]])
+    lines = [header] + [f"{i},{t},True," + ",".join(_cell(v) for v in r) for i, (t, r) in enumerate(rows.items())]
+    # NAVSIM's average_all_frames: column means with NaN skipped (EC over a and c only)
+    cols = list(zip(*rows.values(), strict=True))
+    avg = [float(np.nanmean(c)) for c in cols]
+    lines.append("3,average_all_frames,True," + ",".join(_cell(v) for v in avg))
+    path = tmp_path / "v2.csv"
+    path.write_text("\n".join(lines) + "\n")
+    assert csv_layout(path) == "v2_one_stage"
+    out = reaggregate_v2(path)
+    assert not out["average_mismatch"] and not out["score_formula_violations"]
+    assert out["metrics"]["two_frame_extended_comfort"] == 0.5 and out["metrics"]["score"] == pytest.approx(
+        (0.9375 + 0.25) / 3)
+    assert epdms_of_row(dict(zip(LAYOUTS["v2_one_stage"][2:], rows["b"], strict=True))) == pytest.approx(0.25)
+    assert main(["pdms-aggregate", str(path)]) == 0
+    assert "average_all_frames row matches" in capsys.readouterr().out
+    # a wrong average row is a finding (exit 1); a v1 "average" row in a v2 file is refused
+    path.write_text("\n".join(lines[:-1] + [lines[-1].replace(_cell(avg[-1]), "0.5")]) + "\n")
+    assert main(["pdms-aggregate", str(path)]) == 1
+    path.write_text("\n".join(lines[:-1] + [lines[-1].replace("average_all_frames", "average")]) + "\n")
+    assert main(["pdms-aggregate", str(path)]) == 2
+    assert "v1 and v2 rows or layouts mixed" in capsys.readouterr().err
+
+
+def test_navsim_v2_two_stage_csv_checks_stage_one(tmp_path):
+    from vatools.metrics.pdms.navsim_csv import LAYOUTS, reaggregate_v2
+
+    nan = float("nan")
+    empty = [nan] * 9
+    one = _v2_row(1, 1, 1, 1, 0.8, 1, 1, 1, 1.0)               # an original frame (stage one): 0.9375
+    prev = _v2_row(1, 1, 1, 1, 1.0, 1, 1, 0, 1.0)              # its predecessor: (5 + 5 + 2 + 0 + 2) / 16
+    two = _v2_row(1, 0, 1, 1, 0.5, 1, 1, 1, nan)               # a synthetic follow-up (stage two), off-road: 0
+    header = ",".join(["", *LAYOUTS["v2_two_stage"]])
+    body = ["0,orig,True," + ",".join(_cell(v) for v in one[:9] + empty) + f",{one[-1]!r}",
+            "1,prev,True," + ",".join(_cell(v) for v in prev[:9] + empty) + f",{prev[-1]!r}",
+            "2,syn,True," + ",".join(_cell(v) for v in empty + two[:9]) + f",{float(two[-1])!r}"]
+    stage_one = [float(np.mean([a, b])) for a, b in zip(one[:9], prev[:9], strict=True)]
+    summaries = ["3,extended_pdm_score_stage_one,True," + ",".join(_cell(v) for v in stage_one + empty)
+                 + f",{(one[-1] + prev[-1]) / 2!r}",
+                 "4,extended_pdm_score_stage_two,True," + ",".join(_cell(v) for v in empty + two[:9]) + ",0.0",
+                 "5,extended_pdm_score_combined,True," + ",".join(_cell(v) for v in stage_one + two[:9]) + ",0.0"]
+    path = tmp_path / "v2_two.csv"
+    path.write_text("\n".join([header, *body, *summaries]) + "\n")
+    out = reaggregate_v2(path)
+    assert out["layout"] == "v2_two_stage" and not out["average_mismatch"] and not out["score_formula_violations"]
+    assert out["summary_scores"]["extended_pdm_score_combined"] == 0.0
+    assert out["metrics"]["history_comfort_stage_one"] == 0.5 and out["metrics"]["drivable_area_compliance_stage_two"] == 0

@@ -1,6 +1,11 @@
-"""NAVSIM v1 ``run_pdm_score`` CSV files: read, re-aggregate, check, and produce.
+"""NAVSIM ``run_pdm_score`` CSV files: read, re-aggregate, check, and produce (v1); read and check (v2).
 
-Layout (pandas ``to_csv`` defaults): an unnamed integer index column, then ``token, valid`` and the
+v2 (NAVSIM main): ``run_pdm_score_one_stage`` writes the :data:`V2_COLUMNS` and ``score`` with a final
+``average_all_frames`` row; ``run_pdm_score`` (two-stage) writes each column twice, ``*_stage_one`` for the
+original frames and ``*_stage_two`` for the synthetic follow-ups, and three summary rows (see
+:func:`reaggregate_v2`). :func:`csv_layout` tells the three layouts apart by their header.
+
+v1 layout (pandas ``to_csv`` defaults): an unnamed integer index column, then ``token, valid`` and the
 :data:`~vatools.metrics.pdms.RESULT_COLUMNS`; failed scenes have ``valid=False`` and empty metric cells; the
 last row has ``token="average"``, ``valid = all(valid)`` and each column's mean over the valid rows. Row order
 is arbitrary (key by token). Values are written with full ``repr`` precision, so they round-trip exactly.
@@ -134,3 +139,138 @@ def navsim_csv(results: Sequence[PDMSResult]) -> str:
     for i, r in enumerate(rows + [avg]):
         writer.writerow([i, r["token"], _cell(r["valid"]), *(_cell(r[c]) for c in RESULT_COLUMNS)])
     return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------------ NAVSIM v2
+#: EPDMS columns of NAVSIM v2 (main), in its CSV order: multipliers, then weighted metrics
+V2_COLUMNS = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+              "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
+              "history_comfort", "two_frame_extended_comfort")
+V2_AVERAGE_TOKEN = "average_all_frames"
+V2_STAGE_TOKENS = ("extended_pdm_score_stage_one", "extended_pdm_score_stage_two", "extended_pdm_score_combined")
+#: the layouts a NAVSIM PDMS CSV can have, by header
+LAYOUTS = {"v1": ("token", "valid", *RESULT_COLUMNS),
+           "v2_one_stage": ("token", "valid", *V2_COLUMNS, "score"),
+           "v2_two_stage": ("token", "valid", *(f"{c}_stage_one" for c in V2_COLUMNS),
+                            *(f"{c}_stage_two" for c in V2_COLUMNS), "score")}
+
+
+def csv_layout(path) -> str:
+    """``v1``, ``v2_one_stage`` or ``v2_two_stage``: the layout of a NAVSIM CSV, from its header."""
+    try:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), None)
+    except OSError as exc:
+        raise NavsimCsvError(f"{path}: cannot read: {exc}") from exc
+    for name, columns in LAYOUTS.items():
+        if header is not None and tuple(header[1:]) == columns and header[0] in ("", "Unnamed: 0"):
+            return name
+    raise NavsimCsvError(f"{path}: not a NAVSIM PDMS CSV (v1, v2 one-stage or v2 two-stage): header {header}")
+
+
+def read_navsim_v2_csv(path) -> tuple[str, list[dict], dict]:
+    """``(layout, rows, summary_rows)`` of a NAVSIM v2 CSV (``run_pdm_score_one_stage`` or ``run_pdm_score``).
+
+    Metric cells are floats (NaN when empty). Summary rows are keyed by token: ``average_all_frames``
+    (one-stage) or the three ``extended_pdm_score_*`` rows (two-stage). A v1 ``average`` row, or a summary
+    row of the other v2 layout, is refused: the file mixes layouts.
+    """
+    layout = csv_layout(path)
+    if layout == "v1":
+        raise NavsimCsvError(f"{path}: a NAVSIM v1 CSV; read it with read_navsim_csv")
+    columns = LAYOUTS[layout]
+    summary_tokens = (V2_AVERAGE_TOKEN,) if layout == "v2_one_stage" else V2_STAGE_TOKENS
+    foreign = {AVERAGE_TOKEN, V2_AVERAGE_TOKEN, *V2_STAGE_TOKENS} - set(summary_tokens)
+    rows: list[dict] = []
+    summaries: dict[str, dict] = {}
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        next(reader)
+        for line, cells in enumerate(reader, start=2):
+            if not cells:
+                continue
+            if len(cells) != len(columns) + 1:
+                raise NavsimCsvError(f"{path}: line {line}: {len(cells)} cells, expected {len(columns) + 1} "
+                                     f"({layout})")
+            token = cells[1]
+            if token in foreign:
+                raise NavsimCsvError(f"{path}: line {line}: summary row {token!r} does not belong in a {layout} "
+                                     "file (v1 and v2 rows or layouts mixed)")
+            row = {"token": token, "valid": _bool(cells[2], path, line)}
+            for name, cell in zip(columns[2:], cells[3:], strict=True):
+                try:
+                    row[name] = float(cell) if cell != "" else math.nan
+                except ValueError:
+                    raise NavsimCsvError(f"{path}: line {line} (token {token!r}): column {name!r} is not a number: "
+                                         f"{cell!r}") from None
+            if token in summary_tokens:
+                summaries[token] = row
+            else:
+                rows.append(row)
+    tokens = [str(r["token"]) for r in rows]
+    if len(set(tokens)) != len(tokens):
+        dup = sorted({t for t in tokens if tokens.count(t) > 1})
+        raise NavsimCsvError(f"{path}: duplicate tokens {dup[:5]}")
+    return layout, rows, summaries
+
+
+def epdms_of_row(metrics: dict) -> float:
+    """NAVSIM v2's EPDMS of one scene: ``NC·DAC·DDC·TLC · (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16``.
+
+    Without EC (NaN: no predecessor frame was scored) its value and weight are dropped, so ``/ 14``.
+    """
+    weights = {"ego_progress": 5.0, "time_to_collision_within_bound": 5.0, "lane_keeping": 2.0,
+               "history_comfort": 2.0, "two_frame_extended_comfort": 2.0}
+    used = {k: w for k, w in weights.items() if not math.isnan(metrics[k])}
+    weighted = sum(w * metrics[k] for k, w in used.items()) / sum(used.values())
+    gate = 1.0
+    for k in V2_COLUMNS[:4]:
+        gate *= metrics[k]
+    return gate * weighted
+
+
+def reaggregate_v2(path, *, allow_missing: bool = False, tolerance: float = 1e-12) -> dict:
+    """Re-aggregate a NAVSIM v2 CSV and check it against its own summary rows.
+
+    One-stage: every row's ``score`` against :func:`epdms_of_row`, and each column's mean (NaN skipped, as
+    pandas) against the ``average_all_frames`` row: exactly what NAVSIM computes, so any difference is a
+    finding. Two-stage: each row's score against its stage's columns, and the stage-one column means against
+    the ``extended_pdm_score_stage_one`` row (equal when every original frame is one member of one group, as
+    in the released splits). The stage-two and combined rows weight the synthetic follow-up scenes by their
+    distance to the stage-one endpoint and group them by the split's ``reactive_all_mapping``, neither of
+    which the CSV holds: they are reported as read, not recomputed.
+    """
+    layout, rows, summaries = read_navsim_v2_csv(path)
+    failed = [r["token"] for r in rows if not r["valid"]]
+    if failed and not allow_missing:
+        raise NavsimCsvError(f"{path}: {len(failed)} failed scenes (valid=False), e.g. {failed[:3]}; pass "
+                             "allow_missing to exclude them as NAVSIM does")
+    bad_rows = []
+    for r in rows:
+        if not r["valid"]:
+            continue
+        for suffix in (("",) if layout == "v2_one_stage" else ("_stage_one", "_stage_two")):
+            metrics = {c: r[f"{c}{suffix}"] for c in V2_COLUMNS}
+            if all(math.isnan(metrics[c]) for c in V2_COLUMNS[:4]):
+                continue                     # this stage's columns are empty on this row
+            if abs(epdms_of_row(metrics) - r["score"]) > 1e-9:
+                bad_rows.append(r["token"])
+    names = LAYOUTS[layout][2:]
+    means = {}
+    for name in names:
+        values = np.array([r[name] for r in rows], np.float64)
+        values = values[~np.isnan(values)]
+        means[name] = float(values.mean()) if len(values) else math.nan
+    check = summaries.get(V2_AVERAGE_TOKEN if layout == "v2_one_stage" else "extended_pdm_score_stage_one")
+    checked = names if layout == "v2_one_stage" else [n for n in names if n.endswith("_stage_one")]
+    mismatch = {}
+    if check is not None:
+        for name in checked:
+            a, b = means[name], check[name]
+            if not (abs(a - b) <= tolerance or (math.isnan(a) and math.isnan(b))):
+                mismatch[name] = (a, b)
+    reported = {token: row["score"] for token, row in summaries.items()}
+    return {"layout": layout, "metrics": means, "n_rows": len(rows), "n_scored": len(rows) - len(failed),
+            "n_failed": len(failed), "failed_tokens": failed, "summary_rows": sorted(summaries),
+            "summary_scores": reported, "average_mismatch": mismatch, "score_formula_violations": bad_rows,
+            "has_average_row": check is not None}
