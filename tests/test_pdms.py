@@ -522,4 +522,5 @@ def test_navsim_v2_two_stage_csv_checks_stage_one(tmp_path):
     out = reaggregate_v2(path)
     assert out["layout"] == "v2_two_stage" and not out["average_mismatch"] and not out["score_formula_violations"]
     assert out["summary_scores"]["extended_pdm_score_combined"] == 0.0
-    assert out["metrics"]["history_comfort_stage_one"] == 0.5 and out["metrics"]["drivable_area_compliance_stage_two"] == 0
+    assert out["metrics"]["history_comfort_stage_one"] == 0.5
+    assert out["metrics"]["drivable_area_compliance_stage_two"] == 0
