@@ -39,6 +39,34 @@ def _bool(text: str, path, line: int) -> bool:
     raise NavsimCsvError(f"{path}: line {line}: column 'valid' must be True or False, got {text!r}")
 
 
+def _metric_cells(cells: Sequence[str], names: Sequence[str], path, line: int, token: str) -> dict:
+    """``{name: float}`` of a row's metric cells (NaN when empty), naming the file, line, token and column."""
+    out = {}
+    for name, cell in zip(names, cells, strict=True):
+        try:
+            out[name] = float(cell) if cell != "" else math.nan
+        except ValueError:
+            raise NavsimCsvError(f"{path}: line {line} (token {token!r}): column {name!r} is not a number: "
+                                 f"{cell!r}") from None
+    return out
+
+
+def _check_unique(rows: Sequence[dict], path) -> None:
+    tokens = [str(r["token"]) for r in rows]
+    if len(set(tokens)) != len(tokens):
+        dup = sorted({t for t in tokens if tokens.count(t) > 1})
+        raise NavsimCsvError(f"{path}: duplicate tokens {dup[:5]}")
+
+
+def _failed(rows: Sequence[dict], path, allow_missing: bool) -> list[str]:
+    """Tokens of the failed rows; an error unless ``allow_missing`` (NAVSIM excludes them from the means)."""
+    failed = [r["token"] for r in rows if not r["valid"]]
+    if failed and not allow_missing:
+        raise NavsimCsvError(f"{path}: {len(failed)} failed scenes (valid=False), e.g. {failed[:3]}; pass "
+                             "allow_missing to exclude them as NAVSIM does")
+    return failed
+
+
 def read_navsim_csv(path) -> tuple[list[dict], dict | None]:
     """``(rows, average_row)`` of a NAVSIM v1 CSV; metric cells are floats (NaN when empty)."""
     path = Path(path)
@@ -57,28 +85,20 @@ def read_navsim_csv(path) -> tuple[list[dict], dict | None]:
             continue
         if len(cells) != len(expected):
             raise NavsimCsvError(f"{path}: line {line}: {len(cells)} cells, expected {len(expected)}")
-        row = {"token": cells[1], "valid": _bool(cells[2], path, line)}
-        for name, cell in zip(RESULT_COLUMNS, cells[3:], strict=True):
-            try:
-                row[name] = float(cell) if cell != "" else math.nan
-            except ValueError:
-                raise NavsimCsvError(f"{path}: line {line} (token {cells[1]!r}): column {name!r} is not a number: "
-                                     f"{cell!r}") from None
+        row = {"token": cells[1], "valid": _bool(cells[2], path, line),
+               **_metric_cells(cells[3:], RESULT_COLUMNS, path, line, cells[1])}
         if row["token"] == AVERAGE_TOKEN:
             average = row
         else:
             rows.append(row)
-    tokens = [str(r["token"]) for r in rows]
-    if len(set(tokens)) != len(tokens):
-        dup = sorted({t for t in tokens if tokens.count(t) > 1})
-        raise NavsimCsvError(f"{path}: duplicate tokens {dup[:5]}")
+    _check_unique(rows, path)
     return rows, average
 
 
-def column_means(rows: Sequence[dict]) -> dict:
+def column_means(rows: Sequence[dict], names: Sequence[str] = RESULT_COLUMNS) -> dict:
     """NAVSIM's average row: per column, the mean of the non-NaN values in file order."""
     out = {}
-    for name in RESULT_COLUMNS:
+    for name in names:
         values = np.array([r[name] for r in rows], np.float64)
         values = values[~np.isnan(values)]
         out[name] = float(values.mean()) if len(values) else math.nan
@@ -92,10 +112,7 @@ def reaggregate(path, *, allow_missing: bool = False, tolerance: float = 1e-12) 
     NAVSIM does). Each row is checked against ``score == NC * DAC * (5 EP + 5 TTC + 2 C) / 12``.
     """
     rows, average = read_navsim_csv(path)
-    failed = [r["token"] for r in rows if not r["valid"]]
-    if failed and not allow_missing:
-        raise NavsimCsvError(f"{path}: {len(failed)} failed scenes (valid=False), e.g. {failed[:3]}; pass "
-                             "allow_missing to exclude them as NAVSIM does")
+    failed = _failed(rows, path, allow_missing)
     bad_rows = []
     for r in rows:
         if not r["valid"]:
@@ -196,21 +213,13 @@ def read_navsim_v2_csv(path) -> tuple[str, list[dict], dict]:
             if token in foreign:
                 raise NavsimCsvError(f"{path}: line {line}: summary row {token!r} does not belong in a {layout} "
                                      "file (v1 and v2 rows or layouts mixed)")
-            row = {"token": token, "valid": _bool(cells[2], path, line)}
-            for name, cell in zip(columns[2:], cells[3:], strict=True):
-                try:
-                    row[name] = float(cell) if cell != "" else math.nan
-                except ValueError:
-                    raise NavsimCsvError(f"{path}: line {line} (token {token!r}): column {name!r} is not a number: "
-                                         f"{cell!r}") from None
+            row = {"token": token, "valid": _bool(cells[2], path, line),
+                   **_metric_cells(cells[3:], columns[2:], path, line, token)}
             if token in summary_tokens:
                 summaries[token] = row
             else:
                 rows.append(row)
-    tokens = [str(r["token"]) for r in rows]
-    if len(set(tokens)) != len(tokens):
-        dup = sorted({t for t in tokens if tokens.count(t) > 1})
-        raise NavsimCsvError(f"{path}: duplicate tokens {dup[:5]}")
+    _check_unique(rows, path)
     return layout, rows, summaries
 
 
@@ -241,10 +250,7 @@ def reaggregate_v2(path, *, allow_missing: bool = False, tolerance: float = 1e-1
     which the CSV holds: they are reported as read, not recomputed.
     """
     layout, rows, summaries = read_navsim_v2_csv(path)
-    failed = [r["token"] for r in rows if not r["valid"]]
-    if failed and not allow_missing:
-        raise NavsimCsvError(f"{path}: {len(failed)} failed scenes (valid=False), e.g. {failed[:3]}; pass "
-                             "allow_missing to exclude them as NAVSIM does")
+    failed = _failed(rows, path, allow_missing)
     bad_rows = []
     for r in rows:
         if not r["valid"]:
@@ -256,11 +262,7 @@ def reaggregate_v2(path, *, allow_missing: bool = False, tolerance: float = 1e-1
             if abs(epdms_of_row(metrics) - r["score"]) > 1e-9:
                 bad_rows.append(r["token"])
     names = LAYOUTS[layout][2:]
-    means = {}
-    for name in names:
-        values = np.array([r[name] for r in rows], np.float64)
-        values = values[~np.isnan(values)]
-        means[name] = float(values.mean()) if len(values) else math.nan
+    means = column_means(rows, names)
     check = summaries.get(V2_AVERAGE_TOKEN if layout == "v2_one_stage" else "extended_pdm_score_stage_one")
     checked = names if layout == "v2_one_stage" else [n for n in names if n.endswith("_stage_one")]
     mismatch = {}
