@@ -58,6 +58,16 @@ def _check_unique(rows: Sequence[dict], path) -> None:
         raise NavsimCsvError(f"{path}: duplicate tokens {dup[:5]}")
 
 
+def _disagreements(means: dict, summary: dict, names: Sequence[str], tolerance: float) -> dict:
+    """``{name: (recomputed, written)}`` where a summary row's value differs from the recomputed mean."""
+    out = {}
+    for name in names:
+        a, b = means[name], summary[name]
+        if not (abs(a - b) <= tolerance or (math.isnan(a) and math.isnan(b))):
+            out[name] = (a, b)
+    return out
+
+
 def _failed(rows: Sequence[dict], path, allow_missing: bool) -> list[str]:
     """Tokens of the failed rows; an error unless ``allow_missing`` (NAVSIM excludes them from the means)."""
     failed = [r["token"] for r in rows if not r["valid"]]
@@ -124,10 +134,7 @@ def reaggregate(path, *, allow_missing: bool = False, tolerance: float = 1e-12) 
     means = column_means(rows)
     mismatch = {}
     if average is not None:
-        for name in RESULT_COLUMNS:
-            a, b = means[name], average[name]
-            if not (abs(a - b) <= tolerance or (math.isnan(a) and math.isnan(b))):
-                mismatch[name] = (a, b)
+        mismatch = _disagreements(means, average, RESULT_COLUMNS, tolerance)
         if average["valid"] != (not failed):
             mismatch["valid"] = (not failed, average["valid"])
     return {"metrics": means, "n_rows": len(rows), "n_scored": len(rows) - len(failed), "n_failed": len(failed),
@@ -265,12 +272,7 @@ def reaggregate_v2(path, *, allow_missing: bool = False, tolerance: float = 1e-1
     means = column_means(rows, names)
     check = summaries.get(V2_AVERAGE_TOKEN if layout == "v2_one_stage" else "extended_pdm_score_stage_one")
     checked = names if layout == "v2_one_stage" else [n for n in names if n.endswith("_stage_one")]
-    mismatch = {}
-    if check is not None:
-        for name in checked:
-            a, b = means[name], check[name]
-            if not (abs(a - b) <= tolerance or (math.isnan(a) and math.isnan(b))):
-                mismatch[name] = (a, b)
+    mismatch = _disagreements(means, check, checked, tolerance) if check is not None else {}
     reported = {token: row["score"] for token, row in summaries.items()}
     return {"layout": layout, "metrics": means, "n_rows": len(rows), "n_scored": len(rows) - len(failed),
             "n_failed": len(failed), "failed_tokens": failed, "summary_rows": sorted(summaries),
