@@ -1,11 +1,14 @@
-"""PDMS throughput at real scene density: scenes scored per second at 5, 50 and 200 agents per scene.
+"""PDMS / EPDMS throughput at real scene density: scenes scored per second at 5, 50 and 200 agents per scene.
 
     python benchmarks/pdms_bench.py [--scenes 64] [--repeats 3] [--agents 0 45 195] [--memory 4096]
+                                    [--protocols navsim_v1.1 navsim_v2_one_stage]
 
 Scenes are the synthetic benchmark's PDMS scenes (8 per world scene, ~5 tracks each) scored with the logged
 ego plan; ``--agents`` adds that many extra tracks per scene (cars and pedestrians 5-70 m around the ego,
 moving at 0-12 m/s, some leaving view mid-scene), so the rows are at ~5, ~50 and ~200 objects per scene.
-As NAVSIM caches PDM-Closed, references are computed first and not timed. Interleaved runs, one warm-up,
+As NAVSIM caches PDM-Closed, references are computed first and not timed (once, under v1.1, and reused by
+the v2 rows). The v2 rows (EPDMS) also simulate the logged human plan for the human filter, pad the history
+for HC and inject EC between consecutive anchors. Interleaved runs, one warm-up,
 medians of ``--repeats`` with min-max and CPU time. ``--memory N`` scores N scenes (copies of the 50-agent
 set) and N/8 with ``score_scenes`` and prints the peak memory numpy and Python allocate during each call
 (``tracemalloc``): batching keeps it flat in N.
@@ -80,6 +83,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--agents", type=int, nargs="+", default=[0, 45, 195])
     ap.add_argument("--memory", type=int, default=4096)
+    ap.add_argument("--protocols", nargs="+", default=["navsim_v1.1", "navsim_v2_one_stage"])
     args = ap.parse_args()
     scenes, plans = base_scenes(args.scenes)
     proto = pdms.load_pdms_protocol()
@@ -88,14 +92,16 @@ def main():
     rng = np.random.default_rng(0)
     sets = {extra: [densify(s, extra, rng) for s in scenes] for extra in args.agents}
     n = len(scenes)
-    cases = {extra: (lambda s=s: pdms.score_scenes(s, plans)) for extra, s in sets.items()}
+    cases = {(name, extra): (lambda s=s, name=name: pdms.score_scenes(s, plans, protocol=name))
+             for name in args.protocols for extra, s in sets.items()}
     res = compare(cases, repeats=args.repeats, pause=0.0)
     print(f"{n} PDMS scenes, PDM-Closed references precomputed; 1 process; {threads_note()}")
-    for extra, r in res.items():
+    for (name, extra), r in res.items():
         tracks = np.mean([len(AgentFrame.coerce(s.agents[0], s.token, 0).track_ids) for s in sets[extra]])
         rate = n / r["median"]
-        print(f"  ~{tracks:4.0f} objects/scene: {describe(r)}  {rate:6.0f} scenes/s ({rate / TARGET:.1f}x the "
-              f"{TARGET:.0f}/s target); mean PDMS {np.mean([x.score for x in r['value']]):.4f}")
+        print(f"  {name:20s} ~{tracks:4.0f} objects/scene: {describe(r)}  {rate:6.0f} scenes/s "
+              f"({rate / TARGET:.1f}x the {TARGET:.0f}/s target); mean score "
+              f"{np.mean([x.score for x in r['value']]):.4f}")
     if args.memory:
         mid = sets[sorted(sets)[len(sets) // 2]]
         many = [mid[i % n] for i in range(args.memory)]

@@ -294,4 +294,32 @@ class NavsimLoader(SampleIndex):
         return {"token": token, "initial_state": np.concatenate([ego, dyn[:4]]), "agents": agents,
                 "map_polygons": record["map_polygons"], "route_lane_ids": record["route_lane_ids"],
                 "centerline": np.asarray(record["centerline"], float), "reference": reference,
-                "speed_limit_mps": record.get("speed_limit_mps")}
+                "speed_limit_mps": record.get("speed_limit_mps"), **self._v2_inputs(frames, cur, token, path)}
+
+    #: NAVSIM v2 pairs a frame with its predecessor when their start times are at most this far apart
+    ADJACENT_GAP_S = 0.55
+
+    def _v2_inputs(self, frames: list, cur: int, token: str, path: str) -> dict:
+        """NAVSIM v2's extra scene inputs from the log: human plan and past, previous frame, traffic lights."""
+        ego = self._pose(frames[cur], token, path)
+        future = np.stack([self._pose(f, token, path) for f in frames[cur + 1:cur + 1 + TRAJECTORY_POSES]])
+        out: dict = {"human_trajectory": global_to_ego_poses(future, ego), "human_past": None,
+                     "previous_token": None, "traffic_lights": None}
+        if cur >= 3:
+            out["human_past"] = np.stack([np.concatenate([self._pose(f, token, path),
+                                                          np.asarray(self._get(f, "ego_dynamic_state", token, path),
+                                                                     float)[:4]])
+                                          for f in frames[cur - 3:cur + 1]])
+        if cur >= 1:
+            gap = (int(self._get(frames[cur], "timestamp", token, path))
+                   - int(self._get(frames[cur - 1], "timestamp", token, path))) * 1e-6
+            if 0 < gap <= self.ADJACENT_GAP_S:
+                out["previous_token"] = str(self._get(frames[cur - 1], "token", token, path))
+        lights = [f.get("traffic_lights") for f in frames[cur:cur + 9]]
+        if all(light is not None for light in lights):
+            try:
+                out["traffic_lights"] = [{str(int(lid)): bool(red) for lid, red in frame} for frame in lights]
+            except (TypeError, ValueError):
+                raise DatasetError("traffic_lights must be (lane_connector_id, is_red) pairs", path=path,
+                                   token=token, field="traffic_lights") from None
+        return out

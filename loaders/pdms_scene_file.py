@@ -4,8 +4,10 @@ A file holds the raw record :meth:`vatools.loaders.navsim.NavsimLoader.pdm_scene
 :class:`vatools.metrics.pdms.PDMScene`, global frame): ``initial_state (7,)``; the 11 agent frames
 concatenated, with ``agent_offsets (12,)`` giving each frame's rows; the map polygons as WKB bytes with their
 layers and ids; the route lane ids; the centerline; the PDM-Closed ``reference`` ``(41, 11)`` when it was
-computed (with the protocol it was computed under); the speed limit. Doubles are stored as they are, so a
-scene read back scores bit-identically to the scene that was written.
+computed (with the protocol it was computed under); the speed limit. NAVSIM v2's inputs, when the record has
+them: ``human_trajectory (8, 3)``, ``human_past (4, 7)``, ``previous_token``, ``scene_type`` and the traffic
+lights as ``tl_offsets (10,)`` into ``tl_ids`` / ``tl_red``. Doubles are stored as they are, so a scene read
+back scores bit-identically to the scene that was written.
 """
 
 from __future__ import annotations
@@ -57,6 +59,17 @@ def write_scene_file(path, record: dict, *, reference_protocol: str | None = Non
     if record.get("reference") is not None:
         arrays["reference"] = np.asarray(record["reference"], np.float64)
         arrays["reference_protocol"] = np.array(reference_protocol or "")
+    for name in ("human_trajectory", "human_past"):
+        if record.get(name) is not None:
+            arrays[name] = np.asarray(record[name], np.float64)
+    for name in ("previous_token", "scene_type"):
+        if record.get(name) is not None:
+            arrays[name] = np.array(str(record[name]))
+    if record.get("traffic_lights") is not None:
+        frames = [dict(f) if isinstance(f, dict) else {i: True for i in f} for f in record["traffic_lights"]]
+        arrays["tl_offsets"] = np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64)
+        arrays["tl_ids"] = np.array([str(i) for f in frames for i in f], dtype=str)
+        arrays["tl_red"] = np.array([bool(v) for f in frames for v in f.values()], dtype=bool)
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)  # type: ignore[arg-type]  # numpy types the keyword allow_pickle, not the arrays
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -98,7 +111,17 @@ def read_scene_file(path, token: str | None = None) -> dict:
     for layer, pid, geom in zip(data["map_layers"], data["map_ids"], geoms, strict=True):
         polygons.setdefault(str(layer), {})[str(pid)] = geom
     limit = float(data["speed_limit_mps"])
+    lights = None
+    if "tl_offsets" in data:
+        cuts = data["tl_offsets"]
+        lights = [{str(i): bool(r) for i, r in zip(data["tl_ids"][cuts[k]:cuts[k + 1]],
+                                                    data["tl_red"][cuts[k]:cuts[k + 1]], strict=True)}
+                  for k in range(len(cuts) - 1)]
+    v2 = {name: data.get(name) for name in ("human_trajectory", "human_past")}
+    v2["previous_token"] = str(data["previous_token"]) if "previous_token" in data else None
+    if "scene_type" in data:
+        v2["scene_type"] = str(data["scene_type"])
     return {"token": str(data["token"]), "initial_state": data["initial_state"], "agents": agents,
             "map_polygons": polygons, "route_lane_ids": [str(i) for i in data["route_lane_ids"]],
             "centerline": data["centerline"], "reference": data.get("reference"),
-            "speed_limit_mps": None if np.isnan(limit) else limit}
+            "speed_limit_mps": None if np.isnan(limit) else limit, "traffic_lights": lights, **v2}

@@ -33,8 +33,18 @@ def test_a_scene_file_reads_back_exactly(tmp_path, navsim_root):
     record["reference"] = np.arange(41 * 11, dtype=float).reshape(41, 11) / 7
     back = read_scene_file(write_scene_file(tmp_path / "s.npz", record, reference_protocol="navsim_v1.1"), token)
     assert set(back) == set(record)
-    for key in ("initial_state", "centerline", "reference"):
+    for key in ("initial_state", "centerline", "reference", "human_trajectory", "human_past"):
         np.testing.assert_array_equal(back[key], record[key])
+    assert back["previous_token"] == record["previous_token"]
+    assert back["traffic_lights"] == record["traffic_lights"]
+    # NAVSIM v2's inputs come from the logs: the logged plan is the sample's GT trajectory, the past its
+    # history, and a frame 0.5 s earlier in the log is the previous token
+    sample = loader.get(token)
+    np.testing.assert_allclose(record["human_trajectory"], sample.trajectory, atol=1e-9)
+    assert record["human_past"].shape == (4, 7) and record["previous_token"] is not None
+    record["traffic_lights"] = [{"7": k < 3, "8": False} for k in range(9)]
+    lit = read_scene_file(write_scene_file(tmp_path / "lit.npz", record), token)
+    assert lit["traffic_lights"] == record["traffic_lights"]
     assert back["route_lane_ids"] == list(record["route_lane_ids"])
     assert back["speed_limit_mps"] == record["speed_limit_mps"]
     for got, want in zip(back["agents"], record["agents"], strict=True):

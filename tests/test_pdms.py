@@ -469,7 +469,7 @@ def _cell(v):
 
 def test_navsim_v2_one_stage_csv_reaggregates_exactly(tmp_path, capsys):
     from vatools.cli import main
-    from vatools.metrics.pdms.navsim_csv import LAYOUTS, csv_layout, epdms_of_row, reaggregate_v2
+    from vatools.metrics.pdms.navsim_csv import LAYOUTS, V2_WEIGHTS, csv_layout, reaggregate_v2
 
     nan = float("nan")
     rows = {"a": _v2_row(1, 1, 1, 1, 0.8, 1, 1, 1, 1.0),       # all fine: (4 + 5 + 2 + 2 + 2) / 16 = 0.9375
@@ -489,7 +489,7 @@ def test_navsim_v2_one_stage_csv_reaggregates_exactly(tmp_path, capsys):
     assert not out["average_mismatch"] and not out["score_formula_violations"]
     assert out["metrics"]["two_frame_extended_comfort"] == 0.5 and out["metrics"]["score"] == pytest.approx(
         (0.9375 + 0.25) / 3)
-    assert epdms_of_row(dict(zip(LAYOUTS["v2_one_stage"][2:], rows["b"], strict=True))) == pytest.approx(0.25)
+    assert pdms.epdms(dict(zip(LAYOUTS["v2_one_stage"][2:], rows["b"], strict=True)), V2_WEIGHTS) == pytest.approx(0.25)
     assert main(["pdms-aggregate", str(path)]) == 0
     assert "average_all_frames row matches" in capsys.readouterr().out
     # a wrong average row is a finding (exit 1); a v1 "average" row in a v2 file is refused

@@ -192,9 +192,13 @@ def build_table(runs: Sequence[tuple[str, dict]], layout: str, *, allow_differen
 
 
 def _columns_table(rows_spec, spec, allow_different_tokens: bool) -> PaperTable:
-    cols = spec.columns
     keyed = [(label, s, [_planning_key(s, c.key, proto) if spec.name in ("planning", "conventions") else c.key
-                         for c in cols]) for label, s, proto in rows_spec]
+                         for c in spec.columns]) for label, s, proto in rows_spec]
+    # optional columns no run has are left out
+    shown = [j for j, c in enumerate(spec.columns)
+             if not c.optional or any(keys[j] in s["metrics"] for _, s, keys in keyed)]
+    cols = [spec.columns[j] for j in shown]
+    keyed = [(label, s, [keys[j] for j in shown]) for label, s, keys in keyed]
     protocols = set()
     for j, c in enumerate(cols):
         found = {_protocol_key(s["metrics"][keys[j]]) for _, s, keys in keyed if keys[j] in s["metrics"]}

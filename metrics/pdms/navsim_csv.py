@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import protocols
 from ..errors import MetricError
-from .scene import RESULT_COLUMNS, PDMSResult
+from .scene import RESULT_COLUMNS, V2_RESULT_COLUMNS, PDMSResult, epdms
 
 AVERAGE_TOKEN = "average"
 
@@ -150,26 +151,34 @@ def _cell(value) -> str:
     return repr(float(value))
 
 
-def navsim_csv(results: Sequence[PDMSResult]) -> str:
-    """Per-scene results as the text of NAVSIM's CSV (same columns and ``average`` row)."""
-    rows = [r.row() for r in results]
+def navsim_csv(results: Sequence[PDMSResult], layout: str = "v1") -> str:
+    """Per-scene results as the text of NAVSIM's CSV (same columns and summary row).
+
+    ``layout`` ``"v1"`` (``run_pdm_score`` v1.1, ``average`` row) or ``"v2_one_stage"``
+    (``run_pdm_score_one_stage``, ``average_all_frames`` row); both rows are column means with NaN skipped.
+    """
+    if layout not in ("v1", "v2_one_stage"):
+        raise NavsimCsvError(f"navsim_csv writes the v1 or v2_one_stage layout, not {layout!r}")
+    columns = LAYOUTS[layout][2:]
+    rows = [r.row(columns) for r in results]
     for r in rows:
         if not r["valid"]:
-            r.update({c: math.nan for c in RESULT_COLUMNS})
-    avg = {"token": AVERAGE_TOKEN, "valid": all(r["valid"] for r in rows), **column_means(rows)}
+            r.update({c: math.nan for c in columns})
+    summary = AVERAGE_TOKEN if layout == "v1" else V2_AVERAGE_TOKEN
+    avg = {"token": summary, "valid": all(r["valid"] for r in rows), **column_means(rows, columns)}
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["", "token", "valid", *RESULT_COLUMNS])
+    writer.writerow(["", "token", "valid", *columns])
     for i, r in enumerate(rows + [avg]):
-        writer.writerow([i, r["token"], _cell(r["valid"]), *(_cell(r[c]) for c in RESULT_COLUMNS)])
+        writer.writerow([i, r["token"], _cell(r["valid"]), *(_cell(r[c]) for c in columns)])
     return buf.getvalue()
 
 
 # ------------------------------------------------------------------------------------------ NAVSIM v2
 #: EPDMS columns of NAVSIM v2 (main), in its CSV order: multipliers, then weighted metrics
-V2_COLUMNS = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
-              "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
-              "history_comfort", "two_frame_extended_comfort")
+V2_COLUMNS = V2_RESULT_COLUMNS[:-1]
+#: NAVSIM main's weights (``PDMScorerConfig``)
+V2_WEIGHTS = protocols.load("pdms", "navsim_v2_one_stage")["weights"]
 V2_AVERAGE_TOKEN = "average_all_frames"
 V2_STAGE_TOKENS = ("extended_pdm_score_stage_one", "extended_pdm_score_stage_two", "extended_pdm_score_combined")
 #: the layouts a NAVSIM PDMS CSV can have, by header
@@ -230,25 +239,10 @@ def read_navsim_v2_csv(path) -> tuple[str, list[dict], dict]:
     return layout, rows, summaries
 
 
-def epdms_of_row(metrics: dict) -> float:
-    """NAVSIM v2's EPDMS of one scene: ``NC·DAC·DDC·TLC · (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16``.
-
-    Without EC (NaN: no predecessor frame was scored) its value and weight are dropped, so ``/ 14``.
-    """
-    weights = {"ego_progress": 5.0, "time_to_collision_within_bound": 5.0, "lane_keeping": 2.0,
-               "history_comfort": 2.0, "two_frame_extended_comfort": 2.0}
-    used = {k: w for k, w in weights.items() if not math.isnan(metrics[k])}
-    weighted = sum(w * metrics[k] for k, w in used.items()) / sum(used.values())
-    gate = 1.0
-    for k in V2_COLUMNS[:4]:
-        gate *= metrics[k]
-    return gate * weighted
-
-
 def reaggregate_v2(path, *, allow_missing: bool = False, tolerance: float = 1e-12) -> dict:
     """Re-aggregate a NAVSIM v2 CSV and check it against its own summary rows.
 
-    One-stage: every row's ``score`` against :func:`epdms_of_row`, and each column's mean (NaN skipped, as
+    One-stage: every row's ``score`` against :func:`~.scene.epdms`, and each column's mean (NaN skipped, as
     pandas) against the ``average_all_frames`` row: exactly what NAVSIM computes, so any difference is a
     finding. Two-stage: each row's score against its stage's columns, and the stage-one column means against
     the ``extended_pdm_score_stage_one`` row (equal when every original frame is one member of one group, as
@@ -266,7 +260,7 @@ def reaggregate_v2(path, *, allow_missing: bool = False, tolerance: float = 1e-1
             metrics = {c: r[f"{c}{suffix}"] for c in V2_COLUMNS}
             if all(math.isnan(metrics[c]) for c in V2_COLUMNS[:4]):
                 continue                     # this stage's columns are empty on this row
-            if abs(epdms_of_row(metrics) - r["score"]) > 1e-9:
+            if abs(epdms(metrics, V2_WEIGHTS) - r["score"]) > 1e-9:
                 bad_rows.append(r["token"])
     names = LAYOUTS[layout][2:]
     means = column_means(rows, names)

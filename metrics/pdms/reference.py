@@ -110,7 +110,7 @@ def pdm_closed_proposals(initial_state, centerline, forecast, cfg, speed_limit_m
 
 def pdm_closed_reference(scene, *, protocol: dict, prepared=None) -> np.ndarray:
     """The best PDM-Closed proposal for ``scene`` as ``(41, 11)`` simulated states."""
-    init, obs, area, line = prepared if prepared is not None else prepare_scene(scene)
+    init, obs, area, line, red = prepared if prepared is not None else prepare_scene(scene)
     cfg = protocol["pdm_closed"]
     forecast = forecast_observation(obs)
     poses = pdm_closed_proposals(init, line, forecast, cfg, scene.speed_limit_mps)
@@ -118,7 +118,8 @@ def pdm_closed_reference(scene, *, protocol: dict, prepared=None) -> np.ndarray:
     ref[..., :3] = poses
     # the IDM path starts at the route, not at the ego: the tracker closes the gap from the real start state
     states = simulate(ref, init[None, :])
-    sub = score_proposals(states, forecast, area, scene.route_lane_ids, line, protocol)
+    # PDM-Closed ranks its proposals with the scorer of the protocol's NAVSIM version (v2: red lights, no history)
+    sub = score_proposals(states, forecast, area, scene.route_lane_ids, line, protocol, red_lights=red)
     best = int(np.argmax(aggregate_proposals(sub, protocol)["score"]))
     return states[best]
 

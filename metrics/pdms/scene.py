@@ -41,6 +41,36 @@ COLLISION_TYPES = ("stopped_ego", "stopped_track", "active_rear", "active_front"
 #: PDMResults column order of NAVSIM's CSV (after token and valid).
 RESULT_COLUMNS = ("no_at_fault_collisions", "drivable_area_compliance", "ego_progress",
                   "time_to_collision_within_bound", "comfort", "driving_direction_compliance", "score")
+#: NAVSIM v2's (main) column order: the four multipliers, the five weighted sub-scores, then the EPDMS.
+V2_MULTIPLIERS = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+                  "traffic_light_compliance")
+V2_WEIGHTED = ("ego_progress", "time_to_collision_within_bound", "lane_keeping", "history_comfort",
+               "two_frame_extended_comfort")
+V2_RESULT_COLUMNS = V2_MULTIPLIERS + V2_WEIGHTED + ("score",)
+#: v2 scene types: ORIGINAL frames are scored in stage one (and get the human filter), SYNTHETIC in stage two
+SCENE_TYPES = ("original", "synthetic")
+TRAFFIC_LIGHT_FRAMES = 9          # 0 ... 4 s at 2 Hz, each held for 0.5 s at 10 Hz
+HUMAN_PAST_FRAMES = 4             # -1.5, -1.0, -0.5, 0 s at 2 Hz (NavSimScenario.get_ego_past_trajectory)
+
+
+def result_columns(protocol: dict) -> tuple[str, ...]:
+    """The per-scene columns of ``protocol``'s NAVSIM version (:data:`RESULT_COLUMNS` or v2's)."""
+    return V2_RESULT_COLUMNS if protocol.get("navsim_version", 1) == 2 else RESULT_COLUMNS
+
+
+def epdms(metrics: Mapping, weights: Mapping) -> float:
+    """NAVSIM v2's per-scene score from its sub-scores (``compute_final_scores``), in NAVSIM's operation order.
+
+    ``NC * DAC * DDC * TLC * sum(w_i m_i) / sum(w_i)`` over :data:`V2_WEIGHTED`; a NaN EC (no predecessor frame
+    was scored, one-stage) drops its value and its weight, so the sum is over 14 instead of 16.
+    """
+    used = [(float(weights[k]), float(metrics[k])) for k in V2_WEIGHTED
+            if not (k == "two_frame_extended_comfort" and np.isnan(metrics[k]))]
+    weighted = sum(w * m for w, m in used) / sum(w for w, _ in used)
+    gate = 1.0
+    for k in V2_MULTIPLIERS:
+        gate *= float(metrics[k])
+    return gate * weighted
 
 
 def load_pdms_protocol(name: str = DEFAULT_PROTOCOL) -> dict:
@@ -93,6 +123,11 @@ class PDMScene:
     centerline: np.ndarray
     reference: np.ndarray | None = None
     speed_limit_mps: float | None = None
+    traffic_lights: Sequence | None = None
+    human_trajectory: np.ndarray | None = None
+    human_past: np.ndarray | None = None
+    previous_token: str | None = None
+    scene_type: str = "original"
 
     @classmethod
     def coerce(cls, scene) -> PDMScene:
@@ -126,6 +161,17 @@ class PDMSResult:
     comfort: float = float("nan")
     driving_direction_compliance: float = float("nan")
     score: float = float("nan")
+    traffic_light_compliance: float = float("nan")
+    lane_keeping: float = float("nan")
+    history_comfort: float = float("nan")
+    two_frame_extended_comfort: float = float("nan")
+    #: v2's human filter: the sub-scores set to 1 because the logged human fails them too; None = not applied
+    forgiven: tuple[str, ...] | None = None
+    red_light_step: int | None = None
+    lane_departure_step: int | None = None
+    #: v2 two-stage weights: the ego's rear axle at t = 0 and the plan's last pose, global (x, y)
+    start_point: tuple[float, float] | None = None
+    plan_endpoint: tuple[float, float] | None = None
     gate: str | None = None
     collision_step: int | None = None
     collision_track: str | None = None
@@ -138,9 +184,9 @@ class PDMSResult:
     error: str | None = None
     states: np.ndarray | None = field(default=None, repr=False)
 
-    def row(self) -> dict:
-        """NAVSIM's CSV row: token, valid, then :data:`RESULT_COLUMNS`."""
-        return {"token": self.token, "valid": self.valid, **{c: getattr(self, c) for c in RESULT_COLUMNS}}
+    def row(self, columns: Sequence[str] = RESULT_COLUMNS) -> dict:
+        """NAVSIM's CSV row: token, valid, then ``columns`` (v1's :data:`RESULT_COLUMNS` by default)."""
+        return {"token": self.token, "valid": self.valid, **{c: getattr(self, c) for c in columns}}
 
 
 @dataclass

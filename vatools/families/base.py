@@ -60,13 +60,15 @@ class FamilyResult:
 class Column:
     """One column of a paper table.
 
-    The metric ``key``, its ``title``, a ``scale`` (100 for percent) and ``digits``.
+    The metric ``key``, its ``title``, a ``scale`` (100 for percent) and ``digits``. An ``optional`` column
+    is left out of a table none of whose runs has its metric (e.g. v1's comfort in an EPDMS table).
     """
 
     key: str
     title: str
     scale: float = 1.0
     digits: int = 2
+    optional: bool = False
 
 
 @dataclass(frozen=True)

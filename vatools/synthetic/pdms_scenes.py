@@ -6,6 +6,10 @@ Map layers: ``roadblock`` = the drivable area (lanes plus parking strips), ``lan
 ``lane_connector`` for a junction turn, ``intersection`` = the junction disc. The route centerline is the
 ego's route; the speed limit is its cruise speed. Initial state: rear-axle pose, speed along the heading,
 longitudinal acceleration from the speed profile and lateral acceleration ``v * yaw rate``.
+
+NAVSIM v2 inputs: the logged ego future as the human plan, the logged ego at -1.5 ... 0 s as the past, the
+previous anchor (0.5 s earlier) as ``previous_token``, and at a junction the turn connector's traffic light,
+green at every frame (the logged ego drives through it).
 """
 
 from __future__ import annotations
@@ -13,8 +17,9 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import Polygon
 
-from ..frames import wrap_angle
+from ..frames import global_to_ego_poses, wrap_angle
 from ..metrics.pdms import AGENT_FRAME_DT_S, AGENT_FRAMES, AgentFrame, PDMScene
+from ..metrics.pdms.scene import HUMAN_PAST_FRAMES, TRAFFIC_LIGHT_FRAMES
 from .samples import FIRST_ANCHOR, LAST_ANCHOR
 from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
 
@@ -86,6 +91,8 @@ def _poly(ring):
 def pdm_scenes(scene: Scene) -> dict[str, PDMScene]:
     """PDMS scenes of every qualifying anchor of ``scene``, keyed by sample token."""
     polygons, route = scene_map(scene)
+    connectors = [i for i in polygons.get("lane_connector", {}) if i in route]
+    lights = [{i: False for i in connectors}] * TRAFFIC_LIGHT_FRAMES if connectors else None
     last_tick = len(scene.ego_poses) - 1
     out = {}
     for k in range(FIRST_ANCHOR, LAST_ANCHOR + 1):
@@ -94,7 +101,12 @@ def pdm_scenes(scene: Scene) -> dict[str, PDMScene]:
             break
         frames = [_agent_frame(scene, tick + j * TICKS_PER_KEYFRAME) for j in range(AGENT_FRAMES)]
         token = f"{scene.name}-k{k:02d}"
+        future = scene.ego_poses[tick + TICKS_PER_KEYFRAME:tick + 9 * TICKS_PER_KEYFRAME:TICKS_PER_KEYFRAME]
+        past = [ego_initial_state(scene, tick - j * TICKS_PER_KEYFRAME) for j in range(HUMAN_PAST_FRAMES - 1, -1, -1)]
         out[token] = PDMScene(token=token, initial_state=ego_initial_state(scene, tick), agents=frames,
                               map_polygons=polygons, route_lane_ids=route, centerline=scene.route.xy,
-                              speed_limit_mps=scene.speed_limit_mps)
+                              speed_limit_mps=scene.speed_limit_mps, traffic_lights=lights,
+                              human_trajectory=global_to_ego_poses(future, scene.ego_poses[tick]),
+                              human_past=np.stack(past),
+                              previous_token=f"{scene.name}-k{k - 1:02d}" if k > FIRST_ANCHOR else None)
     return out
