@@ -20,7 +20,7 @@ import numpy as np
 from .. import exact_sum
 from .. import protocols as protocol_files
 from ..errors import MetricError
-from .scene import V2_RESULT_COLUMNS, PDMSResult, result_columns
+from .scene import RESULT_COLUMNS, V2_RESULT_COLUMNS, PDMSResult, result_columns
 
 
 class PDMSAccumulator:
@@ -121,6 +121,16 @@ def aggregate(results: Sequence[PDMSResult], *, allow_missing: bool = False,
             "all_valid": not out["n_failed"] and not missing}
 
 
+def column_means(rows: Sequence[dict], names: Sequence[str] = RESULT_COLUMNS) -> dict:
+    """NAVSIM's average row (pandas' ``mean``): per column, the mean of the non-NaN values in row order."""
+    out = {}
+    for name in names:
+        values = np.array([r[name] for r in rows], np.float64)
+        values = values[~np.isnan(values)]
+        out[name] = float(values.mean()) if len(values) else math.nan
+    return out
+
+
 def _weighted_means(rows: Sequence[dict], weights: Sequence[float], columns: Sequence[str]) -> dict:
     """NAVSIM's ``calculate_weighted_average_score``: ``sum(w * v) / sum(w)`` per column (NaN if no rows)."""
     if not rows:
@@ -185,12 +195,5 @@ def aggregate_two_stage(results: Iterable[PDMSResult], mapping: Iterable, *, sig
             groups.append({c: stage_one[c] * stage_two[c] for c in columns})
         combined.append({c: (groups[0][c] + groups[1][c]) / 2 for c in columns})
 
-    def means(table: list[dict]) -> dict:
-        out = {}
-        for c in columns:
-            values = np.array([r[c] for r in table], np.float64)
-            values = values[~np.isnan(values)]
-            out[c] = float(values.mean()) if len(values) else math.nan
-        return out
-    return {"combined": means(combined), "stage_one": means(first_stage), "stage_two": means(second_stage),
-            "n_mappings": count, "missing": sorted(missing)}
+    return {"combined": column_means(combined, columns), "stage_one": column_means(first_stage, columns),
+            "stage_two": column_means(second_stage, columns), "n_mappings": count, "missing": sorted(missing)}

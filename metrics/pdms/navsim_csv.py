@@ -19,10 +19,9 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from .. import protocols
 from ..errors import MetricError
+from .aggregate import column_means
 from .scene import RESULT_COLUMNS, V2_RESULT_COLUMNS, PDMSResult, epdms
 
 AVERAGE_TOKEN = "average"
@@ -104,16 +103,6 @@ def read_navsim_csv(path) -> tuple[list[dict], dict | None]:
             rows.append(row)
     _check_unique(rows, path)
     return rows, average
-
-
-def column_means(rows: Sequence[dict], names: Sequence[str] = RESULT_COLUMNS) -> dict:
-    """NAVSIM's average row: per column, the mean of the non-NaN values in file order."""
-    out = {}
-    for name in names:
-        values = np.array([r[name] for r in rows], np.float64)
-        values = values[~np.isnan(values)]
-        out[name] = float(values.mean()) if len(values) else math.nan
-    return out
 
 
 def reaggregate(path, *, allow_missing: bool = False, tolerance: float = 1e-12) -> dict:
