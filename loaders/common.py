@@ -125,6 +125,7 @@ class RestrictedUnpickler(pickle.Unpickler):
     ALLOWED = {
         ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
         ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+        ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),   # pickle protocol 5
         ("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode"),
         ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "complex"),
         ("collections", "OrderedDict"),
@@ -142,6 +143,8 @@ class RestrictedUnpickler(pickle.Unpickler):
                 multiarray = importlib.import_module("numpy._core.multiarray")
             except ImportError:  # numpy < 2
                 multiarray = importlib.import_module("numpy.core.multiarray")
+            if name == "_frombuffer":
+                return _frombuffer
             return getattr(multiarray, name) if name in ("_reconstruct", "scalar") else getattr(np, name)
         if module == "_codecs":
             import codecs
@@ -151,6 +154,14 @@ class RestrictedUnpickler(pickle.Unpickler):
             return collections.OrderedDict
         import builtins
         return getattr(builtins, name)
+
+
+def _frombuffer(buffer, dtype, shape, order):
+    """Numpy's protocol-5 array reconstruction (a copy of the bytes, never an object array)."""
+    dtype = np.dtype(dtype)
+    if dtype.hasobject:
+        raise pickle.UnpicklingError("refusing an object array packed as raw bytes")
+    return np.frombuffer(buffer, dtype=dtype).reshape(shape, order=order).copy()
 
 
 def load_pickle(path, *, stand_ins=None):

@@ -22,7 +22,9 @@ PDMS: :meth:`NavsimLoader.pdm_scene` builds a :class:`~vatools.metrics.pdms.PDMS
 initial state and the GT objects of the current + 10 future frames) and a map record the user supplies in
 ``maps_dir/<token>.json``: ``{"map_polygons": {layer: {id: WKT}}, "route_lane_ids": [...],
 "centerline": [[x, y], ...], "speed_limit_mps": float (optional), "reference": 41 x 11 states (optional)}``
-in the global frame (NAVSIM takes these from the nuPlan maps, which vatools does not read).
+in the global frame (NAVSIM takes these from the nuPlan maps, which vatools does not read). With
+``metric_cache=`` (a folder NAVSIM's ``run_metric_caching.py`` wrote), a cached token's scene comes from its
+``metric_cache.pkl`` instead, with NAVSIM's own PDM-Closed trajectory (:mod:`.navsim_cache`).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, SampleIndex
 from .common import load_pickle, numbers, on_grid, quaternion, transform, yaw_pyquaternion
+from .navsim_cache import MetricCache
 from .pdms_scene_file import read_scene_file
 
 FRAME_DT_S = 0.5
@@ -89,7 +92,7 @@ class NavsimLoader(SampleIndex):
 
     def __init__(self, root, split: str = "mini", tokens=None, history: int = 4, future: int = 10,
                  frame_interval: int = 1, has_route: bool = True, maps_dir=None, scene_cache=None,
-                 on_error: str = "raise",
+                 metric_cache=None, on_error: str = "raise",
                  verify: str = "exists", image_size=(1920, 1080), gap_tolerance_s: float = 0.1):
         if on_error not in ON_ERROR:
             raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
@@ -104,6 +107,7 @@ class NavsimLoader(SampleIndex):
         default_cache = self.root / "pdms_scenes" / split
         self.scene_cache = (Path(scene_cache) if scene_cache is not None
                             else (default_cache if default_cache.is_dir() else None))
+        self.metric_cache = MetricCache(metric_cache) if metric_cache is not None else None
         if isinstance(tokens, (str, os.PathLike)):
             tokens = read_token_file(tokens)
         self.token_filter = None if tokens is None else list(tokens)
@@ -256,8 +260,11 @@ class NavsimLoader(SampleIndex):
         """The raw PDMS record of ``token``.
 
         The fields of :class:`vatools.metrics.pdms.PDMScene` (global frame), or None when no map record exists
-        for the token or its log ends within 5 s. A scene file in ``scene_cache`` is read instead when present.
+        for the token or its log ends within 5 s. A scene file in ``scene_cache`` is read instead when present,
+        and before it the token's NAVSIM metric cache when ``metric_cache`` was given and holds it.
         """
+        if self.metric_cache is not None and token in self.metric_cache.paths:
+            return self.metric_cache.pdm_scene(token)
         if self.scene_cache is not None:
             cached = self.scene_cache / f"{token}.npz"
             if cached.is_file():

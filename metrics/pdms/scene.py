@@ -128,6 +128,7 @@ class PDMScene:
     human_past: np.ndarray | None = None
     previous_token: str | None = None
     scene_type: str = "original"
+    observation: Mapping | None = None
 
     @classmethod
     def coerce(cls, scene) -> PDMScene:
@@ -200,6 +201,38 @@ class Observation:
     boxes: np.ndarray
     present: np.ndarray
     velocity0: np.ndarray | None = None   # (A, 2) global velocity in the t = 0 frame (NaN if absent then)
+
+
+def observation_from_boxes(record: Mapping, token: str = "?") -> Observation:
+    """An :class:`Observation` from 10 Hz boxes (``PDMScene.observation``), padded to 51 steps by holding the last.
+
+    Steps past the record (NAVSIM v2's observation spans the 41 plan steps) keep the last boxes and presence;
+    v2 never reads them (TTC looks at most 0.9 s past step 31).
+    """
+    missing = [k for k in ("tokens", "types", "boxes", "present", "speed0") if k not in record]
+    if missing:
+        raise MetricError(f"scene {token!r}: observation lacks {missing}")
+    boxes = np.asarray(record["boxes"], np.float64)
+    present = np.asarray(record["present"], bool)
+    tokens = np.array([str(t) for t in record["tokens"]], dtype=object)
+    types = np.array([str(t) for t in record["types"]], dtype=object)
+    a = len(tokens)
+    if boxes.ndim != 3 or boxes.shape[1:] != (a, 5) or present.shape != boxes.shape[:2] or len(boxes) < 41 \
+            or len(types) != a or len(record["speed0"]) != a:
+        raise MetricError(f"scene {token!r}: observation needs boxes (T >= 41, {a}, 5), present (T, {a}) and "
+                          f"{a} types and speeds, got boxes {boxes.shape}, present {present.shape}")
+    unknown = sorted(set(types) - set(OBJECT_TYPES))
+    if unknown:
+        raise MetricError(f"scene {token!r}: observation has object types {unknown}; expected {OBJECT_TYPES}")
+    if not np.isfinite(boxes[present]).all():
+        raise MetricError(f"scene {token!r}: observation has a non-finite box")
+    if len(boxes) < OBSERVATION_STEPS:
+        pad = OBSERVATION_STEPS - len(boxes)
+        boxes = np.concatenate([boxes, np.repeat(boxes[-1:], pad, axis=0)])
+        present = np.concatenate([present, np.repeat(present[-1:], pad, axis=0)])
+    is_agent = np.isin(types, AGENT_TYPES)
+    stopped = ~is_agent | (np.asarray(record["speed0"], np.float64) <= STOPPED_TRACK_SPEED)
+    return Observation(tokens, types, is_agent, stopped, boxes[:OBSERVATION_STEPS], present[:OBSERVATION_STEPS])
 
 
 def interpolate_agents(frames: Sequence, token: str = "?") -> Observation:

@@ -45,6 +45,7 @@ from .scene import (
     PDMSResult,
     epdms,
     interpolate_agents,
+    observation_from_boxes,
 )
 from .simulation import (
     EGO_LENGTH_M,
@@ -370,7 +371,8 @@ def prepare_scene(scene: PDMScene):
     """Validated scoring inputs of ``scene``: (initial state, observation, area map, centerline, red lights)."""
     token = scene.token
     init = check_initial_state(scene.initial_state, token)
-    obs = interpolate_agents(scene.agents, token)
+    obs = (observation_from_boxes(scene.observation, token) if scene.observation is not None
+           else interpolate_agents(scene.agents, token))
     area = AreaMap.build(scene.map_polygons, token)
     line = np.asarray(scene.centerline, np.float64)
     if line.ndim != 2 or line.shape[1] != 2 or len(line) < 2 or not np.isfinite(line).all():

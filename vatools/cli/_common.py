@@ -19,6 +19,9 @@ def add_dataset_args(p: argparse.ArgumentParser, default: str | None = "syntheti
                         "'all' takes every scene")
     p.add_argument("--scenes", type=int, default=None, help="synthetic benchmark: number of scenes")
     p.add_argument("--seed", type=int, default=0, help="synthetic world seed / random seed (default 0)")
+    p.add_argument("--metric-cache", default=None, metavar="DIR",
+                   help="NAVSIM: a metric cache NAVSIM wrote (run_metric_caching.py); its tokens are scored with "
+                        "NAVSIM's own PDM-Closed references and maps (same as --dataset-option metric_cache=DIR)")
     p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE",
                    help="a loader option, e.g. version=v1.0-trainval (nuScenes) or tokens=navtest.yaml (NAVSIM); "
                         "VALUE is read as JSON when it parses, else as a string; repeatable")
@@ -51,6 +54,10 @@ def dataset_options(args) -> dict:
         opts["seed"] = args.seed
         if args.scenes is not None:
             opts["scenes"] = args.scenes
+    if getattr(args, "metric_cache", None) is not None:
+        if args.dataset != "navsim":
+            raise ConfigError(f"--metric-cache is a NAVSIM option; the dataset is {args.dataset!r}")
+        opts["metric_cache"] = args.metric_cache
     opts.update(_key_values(getattr(args, "dataset_option", []), "--dataset-option"))
     return opts
 
