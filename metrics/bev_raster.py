@@ -12,12 +12,16 @@ uniad      200²   0.5   same, LiDAR axes               trunc(rc + (y_l, x_l) / 
 vad        200²   0.5   same, rows through diag(1,-1)  rows trunc(200 - (rc_f + y_l/dx)), cols trunc(rc_l + x_l/dx)
 bevplanner 1000²  0.1   trunc((p - bx) / dx)           footprint rotated by the waypoint heading, rounded
                                                         half-to-even, then trunc(w/dx + rc); grid [left, forward]
+universe   200²   0.5   as vad                         as vad, with a PIL-filled footprint
 ========== ====== ===== ============================== ====================================================
 
 ``bx`` is the centre of the first cell (-49.75 at 0.5 m, -49.95 at 0.1 m). The footprint ``rc`` is the set
 of integer cell coordinates strictly inside the ego rectangle ``((±L/2 + offset, ±W/2) - bx) / dx`` (32
 cells at 0.5 m for the 4.084 x 1.85 m box with 0.5 m offset). Box cells outside the grid are clipped to its
-border; point probes outside the grid are skipped. The off-by-one-cell quirks of the anchors (labels
+border; point probes outside the grid are skipped. The ``universe`` style (the UNIVERSE release's
+``b2d_planning_metrics.py``) fills labels and the ego footprint with PIL's ``ImageDraw.polygon`` instead of
+``cv2.fillPoly``: its footprint is the PIL fill of the rectangle's corners rounded to cells (float32), 40
+cells for the 4.084 x 1.85 m box with 0.5 m offset, edges included. The off-by-one-cell quirks of the anchors (labels
 rounded, probes truncated) are reproduced on purpose; ``vad_point_probe_bug`` reproduces VAD's ``-bx/2``
 point probe, which reads about 25 m forward and 25 m left of the waypoint.
 
@@ -33,7 +37,9 @@ import numpy as np
 
 from .errors import MetricError
 
-STYLES = ("stp3", "uniad", "vad", "bevplanner")
+STYLES = ("stp3", "uniad", "vad", "bevplanner", "universe")
+#: styles that fill with PIL's ImageDraw.polygon (the others with cv2.fillPoly)
+PIL_STYLES = ("universe",)
 
 
 @dataclass(frozen=True)
@@ -62,8 +68,35 @@ def _strict_inside_cells(lo, hi) -> np.ndarray:
     return np.arange(int(np.floor(lo)) + 1, int(np.ceil(hi)))
 
 
+def _pil_fill(mask: np.ndarray, polygons) -> None:
+    """Fill integer-vertex polygons ``(col, row)`` into a uint8 ``mask`` in place, one PIL call each."""
+    from PIL import Image, ImageDraw
+
+    image = Image.fromarray(mask, mode="L")
+    draw = ImageDraw.Draw(image)
+    for poly in polygons:
+        draw.polygon([(float(c), float(r)) for c, r in poly], fill=1)
+    mask[...] = np.asarray(image, dtype=np.uint8)
+
+
+def _pil_footprint(length: float, width: float, offset: float) -> np.ndarray:
+    """The UNIVERSE release's footprint: PIL fill of the corners, float32, rounded to cells."""
+    g = GRID_05
+    f32 = np.float32
+    pts = np.array([[-length / 2 + offset, width / 2], [length / 2 + offset, width / 2],
+                    [length / 2 + offset, -width / 2], [-length / 2 + offset, -width / 2]], f32)
+    pts = (pts - f32(g.bx)) / f32(g.dx)
+    poly = np.round(pts[:, ::-1]).astype(np.int32)          # (lateral, forward) = PIL (x, y)
+    mask = np.zeros((g.size, g.size), np.uint8)
+    _pil_fill(mask, [poly])
+    rows, cols = np.nonzero(mask)
+    return np.stack([rows, cols], -1).astype(np.int64)      # (forward index, lateral index)
+
+
 def footprint_cells(style: str, length: float, width: float, offset: float) -> np.ndarray:
     """``(C, 2)`` footprint cells ``(forward index, lateral index)`` of the ego rectangle at the origin."""
+    if style in PIL_STYLES:
+        return _pil_footprint(length, width, offset)
     g = grid_of(style)
     f = _strict_inside_cells((-length / 2 + offset - g.bx) / g.dx, (length / 2 + offset - g.bx) / g.dx)
     lat = _strict_inside_cells((-width / 2 - g.bx) / g.dx, (width / 2 - g.bx) / g.dx)
@@ -94,7 +127,7 @@ def label_vertices(style: str, corners: np.ndarray) -> np.ndarray:
     x_l, y_l = -y, x
     if style == "uniad":
         return np.stack([cell(x_l), cell(y_l)], -1).astype(np.int64)  # grid [y_l, x_l]
-    if style == "vad":
+    if style in ("vad", "universe"):
         return np.stack([cell(x_l), cell(-y_l)], -1).astype(np.int64)  # drawn through diag(1, -1)
     raise MetricError(f"unknown raster style {style!r}; expected one of {STYLES}")
 
@@ -106,7 +139,7 @@ def ego_cells(style: str, xy: np.ndarray, heading: np.ndarray | None, rc: np.nda
     rf, rl = rc[:, 0].astype(np.float64), rc[:, 1].astype(np.float64)
     if style == "stp3":
         rows, cols = np.trunc(rf + x / g.dx), np.trunc(rl + y / g.dx)
-    elif style in ("uniad", "vad"):
+    elif style in ("uniad", "vad", "universe"):
         x_l, y_l = -y, x
         u = rf + y_l / g.dx
         rows = np.trunc(u) if style == "uniad" else np.trunc(g.size - u)
@@ -148,7 +181,7 @@ def probe_cells(style: str, xy: np.ndarray, *, vad_point_probe_bug: bool = False
         r, c = (x - g.bx) / g.dx, (y - g.bx) / g.dx
     elif style == "uniad":
         r, c = (y_l - g.bx) / g.dx, (x_l - g.bx) / g.dx
-    elif style == "vad":
+    elif style in ("vad", "universe"):
         if vad_point_probe_bug:
             r, c = (-y_l - g.bx / 2) / g.dx, (x_l - g.bx / 2) / g.dx
         else:
@@ -171,7 +204,7 @@ def cells_to_ego(style: str, cells: np.ndarray) -> np.ndarray:
         x, y = r, c
     elif style == "uniad":
         x, y = r, -c                        # row = y_l = x, col = x_l = -y
-    elif style == "vad":
+    elif style in ("vad", "universe"):
         x, y = (g.size - cells[..., 0]) * g.dx + g.bx, -c
     else:
         x, y = c, r                          # bevplanner: row = left, col = forward
@@ -216,7 +249,9 @@ def agent_discs(agent_boxes: np.ndarray, active: np.ndarray) -> tuple[np.ndarray
 
 def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, centre: np.ndarray,
                    radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24, discs=None) -> np.ndarray:
-    """Whether any cell of each query is painted by ``cv2.fillPoly`` of an active agent box of its (sample, step).
+    """Whether any cell of each query is painted by an active agent box of its (sample, step).
+
+    Boxes are filled with ``cv2.fillPoly``, or PIL's polygon fill for :data:`PIL_STYLES`.
 
     Args:
         style: the raster style (labels are drawn with its vertex rule).
@@ -288,8 +323,11 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
         shift = np.stack([-lo[owner, 1], -lo[owner, 0] + row0], -1)
         moved = (polys[mine] + shift[:, None, :]).astype(np.int32)
         ranks = rank[mine]
-        for r in range(int(ranks.max()) + 1):
-            cv2.fillPoly(canvas, list(moved[ranks == r]), 1)
+        if style in PIL_STYLES:
+            _pil_fill(canvas, moved)
+        else:
+            for r in range(int(ranks.max()) + 1):
+                cv2.fillPoly(canvas, list(moved[ranks == r]), 1)
         tiles = used[start:stop]
         q = cells_of(pn[tiles], pt[tiles], False)                               # (P', C, 2)
         rows = q[..., 0] - lo[tiles, 0][:, None] + ((slot[tiles] - start) * tile_h)[:, None]

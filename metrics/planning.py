@@ -19,6 +19,9 @@ into every result. Presets (JSON files in ``protocols/planning/``):
   averages up to t; ``vad_point_probe_bug=True`` reproduces its point probe (not a reported number).
 - ``bevplanner_legacy``: BEV-Planner — 0.1 m raster, vehicles only, ego box +1.486 m yawed from waypoint
   deltas (reset to 0 below 1 m steps), any-collision-up-to-t.
+- ``universe_b2d_legacy``: the UNIVERSE release's Bench2Drive metric (``b2d_planning_metrics.py``) — VAD's
+  0.5 m raster rows filled with PIL (a 40-cell footprint), vehicles and pedestrians seen now, GT masking,
+  float32 L2, averages up to t over the steps a sample has (``clip_horizon``).
 
 Counting at horizon t (K = t / dt steps): ``*_at_t`` is the value at step K; ``*_avg_to_t`` the per-sample
 mean over steps 1..K; ``collision_any_to_t`` whether any step 1..K collides. ``*_avg`` is the plain mean of
@@ -49,7 +52,7 @@ NUSCENES_CATEGORIES = (
 )
 YAW_MODES = ("none", "waypoint_deltas", "given")
 COLLISION_METHODS = ("exact", "raster")
-INVALID_POLICIES = ("drop", "mask_and_count", "mask_and_exclude")
+INVALID_POLICIES = ("drop", "mask_and_count", "mask_and_exclude", "clip_horizon")
 COUNTINGS = ("per_step", "average_to_t", "any_to_t")
 AGENT_STEPS = ("per_step", "seen_now", "tracked_from_now")
 PRESETS = protocols.names("planning")
@@ -73,7 +76,10 @@ class PlanningConventions:
         gt_masking: steps where the GT ego box collides are not counted as prediction collisions.
         invalid_policy: ``drop`` samples without all steps, ``mask_and_count`` (missing steps count as zero
             error and no collision, every sample in the denominator), ``mask_and_exclude`` (each horizon
-            over the samples that reach it).
+            over the samples that reach it), ``clip_horizon`` (a horizon past a sample's last valid step
+            takes the sample's value over the steps it has: every sample with a first step counts at every
+            horizon; valid steps must come first).
+        l2_dtype: ``float64``, or ``float32`` as the anchors that compute L2 in single precision.
         l2_counting, collision_counting: what ``reported`` shows (``per_step``, ``average_to_t``, ``any_to_t``).
         vad_point_probe_bug: reproduce VAD's shifted point probe (vad style only).
     """
@@ -98,6 +104,7 @@ class PlanningConventions:
     l2_counting: str = "per_step"
     collision_counting: str = "any_to_t"
     vad_point_probe_bug: bool = False
+    l2_dtype: str = "float64"
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -109,7 +116,8 @@ class PlanningConventions:
                                      ("l2_counting", self.l2_counting, COUNTINGS[:2]),
                                      ("collision_counting", self.collision_counting, COUNTINGS),
                                      ("agent_steps", self.agent_steps, AGENT_STEPS),
-                                     ("short_step", self.short_step, ("hold", "zero"))):
+                                     ("short_step", self.short_step, ("hold", "zero")),
+                                     ("l2_dtype", self.l2_dtype, ("float64", "float32"))):
             if value not in allowed:
                 raise MetricError(f"PlanningConventions.{name}: {value!r} is not one of {allowed}")
         if self.collision_method == "raster" and self.raster_style not in bev_raster.STYLES:
@@ -401,9 +409,17 @@ def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
     if conv.gt_masking:
         box = box & ~gt_box
         point = point & ~gt_box
-    l2 = shared(("l2", T), lambda: np.where(x.valid, np.sqrt(((x.pred - x.gt) ** 2).sum(-1)), np.nan))
+    l2 = shared(("l2", T, conv.l2_dtype), lambda: _l2(x, conv.l2_dtype))
     return {"l2": l2, "box_collision": box & x.valid, "point_collision": point & x.valid, "gt_box_collision": gt_box,
             "valid": x.valid, "yaw_source": yaw_source}
+
+
+def _l2(x, dtype: str) -> np.ndarray:
+    """Per-step L2 ``(N, T)``, NaN at invalid steps; float32 as ``np.linalg.norm`` of float32 differences."""
+    if dtype == "float32":
+        d = x.pred.astype(np.float32) - x.gt.astype(np.float32)
+        return np.where(x.valid, np.linalg.norm(d, axis=-1), np.float32(np.nan))
+    return np.where(x.valid, np.sqrt(((x.pred - x.gt) ** 2).sum(-1)), np.nan)
 
 
 def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
@@ -494,14 +510,19 @@ class OpenLoopAccumulator:
         N, T = valid.shape
         full = valid.all(1)
         # a sample is used when it contributes to at least one value (the shortest horizon's step)
-        used_any = {"drop": full, "mask_and_count": np.ones(N, bool),
+        # the number of leading valid steps: what a ``clip_horizon`` sample has
+        have = np.argmin(np.concatenate([valid, np.zeros((N, 1), bool)], 1), axis=1)
+        used_any = {"drop": full, "mask_and_count": np.ones(N, bool), "clip_horizon": have > 0,
                     "mask_and_exclude": valid[:, conv.steps_of(min(conv.horizons_s)) - 1]}[conv.invalid_policy]
-        l2 = np.where(valid, per["l2"], 0.0)
+        l2 = np.where(valid, per["l2"], per["l2"].dtype.type(0))
         box = per["box_collision"].astype(np.float64)
         point = per["point_collision"].astype(np.float64)
         for h in conv.horizons_s:
             K = conv.steps_of(h)
             tag = f"{h:g}s"
+            if conv.invalid_policy == "clip_horizon":
+                self._add_clipped(tag, K, have, l2, box, point)
+                continue
             if conv.invalid_policy == "drop":
                 at = upto = full
             elif conv.invalid_policy == "mask_and_count":
@@ -519,6 +540,27 @@ class OpenLoopAccumulator:
         self.num_used += int(used_any.sum())
         self.num_gt_collisions += int(per["gt_box_collision"].any(1).sum())
         return {**per, "used": used_any}
+
+    def _add_clipped(self, tag: str, K: int, have: np.ndarray, l2, box, point) -> None:
+        """``clip_horizon``: each sample's values over its first ``min(K, have)`` steps (samples with none skipped).
+
+        The means over steps use the L2 array's own dtype, as the anchor's ``norm(...).mean()``.
+        """
+        per: dict[str, np.ndarray] = {k: np.zeros(len(have)) for k in
+                                      ("l2_at", "l2_avg_to", "collision_at", "collision_avg_to",
+                                       "collision_any_to", "point_collision_at", "point_collision_avg_to")}
+        steps = np.minimum(have, K)
+        for k in np.unique(steps[steps > 0]):
+            rows = steps == k
+            per["l2_at"][rows] = l2[rows, k - 1]
+            per["l2_avg_to"][rows] = l2[rows, :k].mean(1)
+            per["collision_at"][rows] = box[rows, k - 1]
+            per["collision_avg_to"][rows] = box[rows, :k].mean(1)
+            per["collision_any_to"][rows] = box[rows, :k].max(1)
+            per["point_collision_at"][rows] = point[rows, k - 1]
+            per["point_collision_avg_to"][rows] = point[rows, :k].mean(1)
+        for family, values in per.items():
+            self._add(f"{family}_{tag}", values, steps > 0)
 
     def merge(self, other: OpenLoopAccumulator) -> OpenLoopAccumulator:
         """Add ``other``'s sums and counts (same conventions only); returns ``self``."""

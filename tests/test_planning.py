@@ -157,8 +157,9 @@ def test_single_step_collision(preset, expected):
 
 
 @pytest.mark.parametrize("category, counted_by", [
-    # ST-P3 and VAD draw vehicle.* and human.*; UniAD and BEV-Planner vehicles only; vatools adds barriers/cones
-    ("human.pedestrian.adult", {"stp3_legacy", "vad_legacy", "vatools"}),
+    # ST-P3, VAD and UNIVERSE (B2D) draw vehicle.* and human.*; UniAD and BEV-Planner vehicles only; vatools adds
+    # barriers/cones
+    ("human.pedestrian.adult", {"stp3_legacy", "vad_legacy", "universe_b2d_legacy", "vatools"}),
     ("movable_object.barrier", {"vatools"}),
     ("vehicle.bicycle", set(PRESETS)),
     ("static_object.bicycle_rack", set()),
@@ -182,12 +183,14 @@ def test_gt_collision_masked_by_legacy_presets_only():
 
 def test_agents_that_appear_later():
     # the car of parked_car_case is annotated only from step 2 on: VAD follows agents annotated now and ST-P3
-    # keeps agents seen now, so neither draws it; UniAD, BEV-Planner and vatools use each step's boxes
+    # and UNIVERSE's B2D metric keep agents seen now, so none draws it; UniAD, BEV-Planner and vatools use each
+    # step's boxes
     pred, gt, agents = parked_car_case()
     agents["valid"][0, 0, :2] = False
     for preset in PRESETS:
         s = run(preset, pred, gt, agents, pred_yaw=np.zeros((1, T)))
-        assert (s["collision_at_2s"] == 1.0) == (preset not in ("stp3_legacy", "vad_legacy")), preset
+        assert (s["collision_at_2s"] == 1.0) == (preset not in ("stp3_legacy", "vad_legacy",
+                                                                  "universe_b2d_legacy")), preset
 
 
 def test_vad_tracks_stop_at_the_first_gap():
