@@ -1,0 +1,143 @@
+"""mmdet3d-style nuScenes info pickles: VAD's temporal planning infos into Samples, the real detection infos read.
+
+The planning info below is written as VAD's ``vad_nuscenes_converter.py`` writes one: the LiDAR frame is
+nuScenes' (x right, y forward; lidar2ego a -90 degree yaw), offsets per step, boxes in SECOND's yaw
+(``-yaw - pi/2``) with dims (w, l, h).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+
+import numpy as np
+import pytest
+
+from vatools.errors import DatasetError
+from vatools.loaders.mmdet3d_info import PlanningInfoLoader, read_infos
+from vatools.metrics.planning import open_loop_metrics
+
+REAL = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "real", "nuscenes")
+MINUS_90 = [math.cos(-math.pi / 4), 0.0, 0.0, math.sin(-math.pi / 4)]      # lidar2ego rotation (w, x, y, z)
+
+
+def vad_info(token="t0", scene="s0", speed=5.0):
+    # the ego drives straight ahead at `speed` m per 0.5 s step: in the LiDAR frame that is +y
+    fut = np.tile([0.0, speed], (6, 1)).astype(np.float32)
+    # one car 10 m ahead and 2 m left (LiDAR x = -2, y = 10), heading forward (LiDAR yaw +pi/2, SECOND -pi),
+    # moving 3 m per step; annotated for 4 future steps only; and a pedestrian standing 5 m to the right
+    boxes = np.array([[-2.0, 10.0, 0.0, 1.8, 4.5, 1.5, -math.pi], [5.0, 0.0, 0.0, 0.6, 0.6, 1.7, -math.pi / 2]],
+                     np.float32)
+    agent_fut = np.zeros((2, 12), np.float32)
+    agent_fut[0, 1:8:2] = 3.0
+    masks = np.zeros((2, 6), np.float32)
+    masks[0, :4] = 1
+    masks[1, :] = 1
+    return {"token": token, "scene_token": scene, "timestamp": 1_533_201_470_448_696, "prev": "", "next": "",
+            "can_bus": np.r_[np.zeros(7), [0.2, 0.0, 0.0], np.zeros(3), [10.0, 0.1, 0.0], [0.0, 0.0]],
+            "lidar2ego_translation": [0.94, 0.0, 1.84], "lidar2ego_rotation": MINUS_90,
+            "gt_ego_fut_trajs": fut, "gt_ego_fut_masks": np.ones(6, np.float32),
+            "gt_ego_fut_cmd": np.array([0, 0, 1], np.float32), "gt_boxes": boxes,
+            "gt_names": np.array(["car", "pedestrian"]), "gt_agent_fut_trajs": agent_fut,
+            "gt_agent_fut_masks": masks, "gt_agent_fut_yaw": np.zeros((2, 6), np.float32)}
+
+
+def write(tmp_path, infos, name="vad_nuscenes_infos_temporal_val.pkl"):
+    path = tmp_path / name
+    path.write_bytes(pickle.dumps({"infos": infos, "metadata": {"version": "v1.0-trainval"}}))
+    return path
+
+
+def test_a_vad_info_becomes_a_sample_in_ego_axes(tmp_path):
+    loader = PlanningInfoLoader(write(tmp_path, [vad_info()]))
+    s = loader.get("t0")
+    # the future is cumsum(gt_ego_fut_trajs) rotated by the -90 degree lidar2ego yaw: 5, 10, ... 30 m ahead
+    np.testing.assert_allclose(s.trajectory[:, :2], np.stack([5.0 * np.arange(1, 7), np.zeros(6)], -1), atol=1e-6)
+    np.testing.assert_allclose(s.trajectory[:, 2], 0.0, atol=1e-6)
+    assert s.trajectory_valid.all() and s.command == "straight" and s.command_privileged
+    np.testing.assert_allclose(s.ego_velocity, [10.0, 0.1]) and np.testing.assert_allclose(s.ego_acceleration,
+                                                                                            [0.2, 0.0])
+    a = s.agents
+    # the car: 10 m ahead, 2 m left, heading 0, 4.5 x 1.8 m; then 3 m further per step while annotated
+    np.testing.assert_allclose(a.centers[0, 0], [10.0, 2.0], atol=1e-6)
+    np.testing.assert_allclose(a.centers[1:5, 0, 0], 10.0 + 3.0 * np.arange(1, 5), atol=1e-6)
+    np.testing.assert_allclose(a.yaw[0, 0], 0.0, atol=1e-6)
+    np.testing.assert_allclose(a.size[0, 0], [4.5, 1.8])
+    assert a.valid[:, 0].tolist() == [True] * 5 + [False] * 2
+    # the pedestrian 5 m to the right (LiDAR x = +5), heading along LiDAR x = ego -y
+    np.testing.assert_allclose(a.centers[0, 1], [0.0, -5.0], atol=1e-6)
+    assert list(a.category) == ["vehicle.car", "human.pedestrian.adult"]
+
+
+def test_the_gt_scores_itself_to_zero_and_the_presets_see_the_car(tmp_path):
+    # a prediction 2 m left of the GT drives in the car's lane at 5 m/step; the car (4.5 m long) moves 3 m/step.
+    # vatools' ego box spans 5k - 0.556 ... 5k + 3.528 m (centre 1.486 m ahead, 4.084 m long), the car
+    # 7.75 + 3k ... 12.25 + 3k: the first overlap is step k = 3 (14.44-18.53 vs 16.75-21.25), inside 2 s
+    s = PlanningInfoLoader(write(tmp_path, [vad_info()])).get("t0")
+    a = s.agents
+    agents = {"xy": a.centers.transpose(1, 0, 2)[None], "yaw": a.yaw.T[None], "size": a.size[0][None],
+              "category": a.category[None], "valid": a.valid.T[None]}
+    gt = s.trajectory[None, :, :2]
+    same = open_loop_metrics(gt, gt, s.trajectory_valid[None], agents, conventions="vad_legacy").summary
+    assert same["reported"]["L2@3s"] == 0.0
+    left = gt + np.array([0.0, 2.0])
+    hit = open_loop_metrics(left, gt, s.trajectory_valid[None], agents, conventions="vatools").summary
+    assert hit["collision_any_to_1s"] == 0.0 and hit["collision_any_to_2s"] == 1.0
+
+
+def test_real_detection_infos_are_read_and_refused_for_planning():
+    # mmdet3d's own test and demo infos (v1.1 data_list): tokens, timestamps in seconds, instance counts
+    layout, records = read_infos(os.path.join(REAL, "mmdet3d_demo_scene0061_sample0",
+                                              "n015-2018-07-24-11-22-45+0800.pkl"))
+    assert layout == "detection" and records[0]["token"] == "ca9a282c9e77460f8360f564131a8af5"
+    assert len(records[0]["instances"]) == 69
+    np.testing.assert_allclose(np.asarray(records[0]["ego2global"])[:3, 3], [411.3039, 1180.8904, 0.0], atol=1e-4)
+    path = os.path.join(REAL, "mmdet3d_tests", "nus_info.pkl")
+    layout, records = read_infos(path)
+    assert layout == "detection" and records[0]["token"] == "fd8420396768425eabec9bdddf7e64b6"
+    with pytest.raises(DatasetError, match="nus_info.pkl.*no ego future.*gt_ego_fut_trajs"):
+        PlanningInfoLoader(path)
+
+
+def test_bad_infos_name_the_file_token_and_field(tmp_path):
+    info = vad_info()
+    info["gt_ego_fut_trajs"] = np.zeros((6, 3))
+    loader = PlanningInfoLoader(write(tmp_path, [info]))
+    with pytest.raises(DatasetError, match="t0.*gt_ego_fut_trajs has shape"):
+        loader.get("t0")
+    with pytest.raises(DatasetError, match="duplicate sample tokens"):
+        PlanningInfoLoader(write(tmp_path, [vad_info(), vad_info()], "dup.pkl"))
+
+    class Payload:
+        def __reduce__(self):
+            return os.system, ("echo owned",)
+
+    evil = tmp_path / "evil.pkl"
+    evil.write_bytes(pickle.dumps({"infos": [Payload()]}))
+    with pytest.raises(DatasetError, match=r"refusing to load global (posix|nt)\.system"):
+        PlanningInfoLoader(evil)
+
+
+def test_a_folder_and_split_find_the_temporal_info(tmp_path):
+    write(tmp_path, [vad_info()])
+    assert PlanningInfoLoader(tmp_path, split="val").tokens() == ["t0"]
+    with pytest.raises(DatasetError, match="expected one"):
+        PlanningInfoLoader(tmp_path, split="train")
+
+
+def test_score_a_predictions_file_against_the_info_gt(tmp_path):
+    # predictions 1 m to the left of every GT waypoint score L2 = 1 m at every horizon, as VAD's own L2 would
+    from vatools import score
+    from vatools.io import write_predictions
+    from vatools.schema import Prediction
+
+    infos = [vad_info("a"), vad_info("b", speed=3.0)]
+    path = write(tmp_path, infos)
+    loader = PlanningInfoLoader(path)
+    preds = [Prediction(t, loader.get(t).trajectory + np.array([0.0, 1.0, 0.0])) for t in loader.tokens()]
+    write_predictions(tmp_path / "preds.parquet", preds)
+    result = score(tmp_path / "preds.parquet", "nuscenes_infos", root=path, video_quality=False, consistency=False,
+                   pdms=None)
+    metrics = result.summary["metrics"]
+    assert metrics["L2@3s"]["value"] == pytest.approx(1.0) and metrics["L2@3s"]["n"] == 2
