@@ -141,3 +141,79 @@ def test_score_a_predictions_file_against_the_info_gt(tmp_path):
                    pdms=None)
     metrics = result.summary["metrics"]
     assert metrics["L2@3s"]["value"] == pytest.approx(1.0) and metrics["L2@3s"]["n"] == 2
+
+
+def _vad_results(infos, preds, cmd_index=2, boxes=None):
+    """VAD's results.pkl (mmcv.dump, pickle protocol 2) for ``infos`` in timestamp order."""
+    import torch
+
+    order = sorted(range(len(infos)), key=lambda i: infos[i]["timestamp"])
+    out = []
+    for i in order:
+        cmd = torch.zeros(1, 1, 1, 3)
+        cmd[..., cmd_index] = 1
+        out.append({"pts_bbox": {"ego_fut_preds": torch.as_tensor(preds[i], dtype=torch.float32),
+                                 "ego_fut_cmd": cmd, "scores_3d": torch.rand(3), **({"boxes_3d": boxes} if boxes
+                                                                                   else {})},
+                    "metric_results": {"plan_L2_1s": 0.0}})
+    return pickle.dumps(out, protocol=2)
+
+
+def test_vad_results_are_read_in_the_info_files_timestamp_order(tmp_path, capsys):
+    import sys
+    import types
+
+    from vatools.cli import main
+    from vatools.loaders.planning_results import read_vad_results
+
+    # two infos written out of time order; VAD's per-command plans (3, 6, 2) in the LiDAR frame: the
+    # straight-command plan goes +y (forward) 4 m per step, the others 1 m: only index 2 (straight) is read
+    infos = [vad_info("late"), vad_info("early")]
+    infos[0]["timestamp"] += 500_000
+    path = write(tmp_path, infos)
+    preds = np.zeros((2, 3, 6, 2))
+    preds[:, :, :, 1] = 1.0
+    preds[:, 2, :, 1] = 4.0
+    preds[1, 2, :, 1] = 5.0                     # "early" (second in file, first in time) plans exactly its GT
+
+    class LiDARInstance3DBoxes:                 # mmdet3d's box class, as it pickles (never imported by vatools)
+        def __init__(self):
+            self.tensor, self.box_dim, self.with_yaw = np.zeros((3, 9)), 9, True
+
+    module = types.ModuleType("mmdet3d.core.bbox.structures.lidar_box3d")
+    LiDARInstance3DBoxes.__module__ = module.__name__
+    LiDARInstance3DBoxes.__qualname__ = "LiDARInstance3DBoxes"
+    module.LiDARInstance3DBoxes = LiDARInstance3DBoxes
+    names = ["mmdet3d", "mmdet3d.core", "mmdet3d.core.bbox", "mmdet3d.core.bbox.structures", module.__name__]
+    saved = {n: sys.modules.get(n) for n in names}
+    for n in names[:-1]:
+        sys.modules[n] = types.ModuleType(n)
+    sys.modules[module.__name__] = module
+    try:
+        data = _vad_results(infos, preds, boxes=LiDARInstance3DBoxes())
+    finally:
+        for n, m in saved.items():
+            if m is None:
+                sys.modules.pop(n, None)
+            else:
+                sys.modules[n] = m
+    results = tmp_path / "results.pkl"
+    results.write_bytes(data)
+    plans = read_vad_results(results, path)
+    # in time order: "early" is entry 0 (plan 5 m/step = its GT), "late" entry 1 (4 m/step)
+    np.testing.assert_allclose(plans["early"][:, 0], 5.0 * np.arange(1, 7), atol=1e-5)
+    np.testing.assert_allclose(plans["late"][:, 0], 4.0 * np.arange(1, 7), atol=1e-5)
+    np.testing.assert_allclose(plans["late"][:, 1], 0.0, atol=1e-5)
+    # scored against the same info file: "early" L2 0, "late" L2 = 1 m per step behind -> 6 m at 3 s
+    assert main(["score", str(results), "--format", "vad", "--dataset", "nuscenes_infos", "--root", str(path),
+                 "--planning", "vad_legacy", "--out", str(tmp_path / "run")]) == 0
+    import json
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    # vad_legacy averages up to t: late's errors 1..6 m -> mean(1..6) = 3.5 at 3 s; early 0 -> 1.75 over both
+    assert summary["metrics"]["L2@3s"]["value"] == pytest.approx(1.75, abs=1e-5)
+    # one entry short of the info file: refused with the counts
+    results.write_bytes(_vad_results(infos[:1], preds[:1]))
+    with pytest.raises(DatasetError, match="1 results for 2 infos"):
+        read_vad_results(results, path)
+    assert main(["score", str(results), "--format", "vad", "--dataset", "synthetic"]) == 2
+    assert "--dataset nuscenes_infos --root INFO_FILE" in capsys.readouterr().err
