@@ -2,8 +2,9 @@
 
 Two layouts, told apart by their keys:
 
-* **Temporal planning infos** (VAD's ``vad_nuscenes_converter.py``; UniAD and SparseDrive write the same
-  planning fields): ``{"infos": [info, ...], "metadata": {"version": ...}}``, one ``info`` per keyframe with
+* **Temporal planning infos** (VAD's ``vad_nuscenes_converter.py``; SparseDrive's infos carry the same
+  ``gt_ego_fut_*`` fields; UniAD's do not, it computes its planning GT from the nuScenes tables when loading):
+  ``{"infos": [info, ...], "metadata": {"version": ...}}``, one ``info`` per keyframe with
   ``token``, ``scene_token``, ``timestamp`` (µs), ``can_bus`` (18: position, orientation, then acceleration
   [7:10], rotation rate [10:13] and velocity [13:16] in the ego frame), ``lidar2ego_rotation`` (w, x, y, z),
   ``gt_ego_fut_trajs (6, 2)`` per-step offsets of the LiDAR origin in the current LiDAR frame (x right,
@@ -142,7 +143,7 @@ def _agents(info: dict, theta: float, path: str, token: str, steps: int) -> Agen
 
 
 class PlanningInfoLoader(SampleIndex):
-    """Samples of a temporal planning info pickle (VAD / UniAD / SparseDrive), keyed by sample token.
+    """Samples of a temporal planning info pickle (VAD / SparseDrive), keyed by sample token.
 
     Args:
         root: the info pickle (e.g. ``vad_nuscenes_infos_temporal_val.pkl``), or the folder holding
