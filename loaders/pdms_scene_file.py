@@ -7,12 +7,15 @@ layers and ids; the route lane ids; the centerline; the PDM-Closed ``reference``
 computed (with the protocol it was computed under); the speed limit. NAVSIM v2's inputs, when the record has
 them: ``human_trajectory (8, 3)``, ``human_past (4, 7)``, ``previous_token``, ``scene_type`` and the traffic
 lights as ``tl_offsets (10,)`` into ``tl_ids`` / ``tl_red``. Doubles are stored as they are, so a scene read
-back scores bit-identically to the scene that was written.
+back scores bit-identically to the scene that was written. Version 2 packs these arrays into one byte blob
+with a JSON index of names, dtypes, shapes and offsets (object dtypes refused); version-1 files (one NPZ member
+per array) are still read.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import os
 import zipfile
 from pathlib import Path
@@ -23,7 +26,10 @@ import shapely
 from vatools.errors import DatasetError
 
 FORMAT = "vatools-pdms-scene"
-VERSION = 1
+VERSION = 2
+#: readable versions: 1 stored one NPZ member per array; 2 packs them into one blob with a JSON index (a
+#: NPZ member costs ~0.1 ms to open, and a scene has ~30 arrays)
+READABLE = (1, 2)
 AGENT_FIELDS = ("track_ids", "types", "x", "y", "yaw", "length", "width", "vx", "vy")
 _TEXT_FIELDS = ("track_ids", "types")
 
@@ -70,13 +76,33 @@ def write_scene_file(path, record: dict, *, reference_protocol: str | None = Non
         arrays["tl_offsets"] = np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64)
         arrays["tl_ids"] = np.array([str(i) for f in frames for i in f], dtype=str)
         arrays["tl_red"] = np.array([bool(v) for f in frames for v in f.values()], dtype=bool)
+    index, chunks, offset = {}, [], 0
+    for name, value in arrays.items():
+        value = np.asarray(value)
+        index[name] = [value.dtype.str, list(value.shape), offset]
+        chunks.append(value.tobytes())          # C order, whatever the array's layout
+        offset += value.nbytes
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)  # type: ignore[arg-type]  # numpy types the keyword allow_pickle, not the arrays
+    np.savez(buffer, format=np.array(FORMAT), index=np.array(json.dumps(index)),
+             blob=np.frombuffer(b"".join(chunks), np.uint8))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_bytes(buffer.getvalue())
     os.replace(tmp, path)
     return path
+
+
+def _unpack(index: dict, blob: np.ndarray) -> dict:
+    """The arrays of a version-2 file from its JSON index ``{name: [dtype, shape, offset]}`` and byte blob."""
+    raw = blob.tobytes()
+    out = {}
+    for name, (dtype, shape, offset) in index.items():
+        dt = np.dtype(dtype)
+        if dt.hasobject:
+            raise ValueError(f"array {name!r} has an object dtype")
+        count = int(np.prod(shape, dtype=np.int64))
+        out[name] = np.frombuffer(raw, dt, count, int(offset)).reshape(shape).copy()
+    return out
 
 
 def read_scene_file(path, token: str | None = None) -> dict:
@@ -90,10 +116,12 @@ def read_scene_file(path, token: str | None = None) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        if "index" in data:
+            data = _unpack(json.loads(str(data["index"])), data["blob"])
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError) as exc:
         raise DatasetError(f"not a readable PDMS scene file ({exc})", path=str(path), token=token) from None
-    if str(data.get("format", "")) != FORMAT or int(data.get("version", -1)) != VERSION:
-        raise DatasetError(f"not a {FORMAT} v{VERSION} file", path=str(path), token=token)
+    if str(data.get("format", "")) != FORMAT or int(data.get("version", -1)) not in READABLE:
+        raise DatasetError(f"not a {FORMAT} file of version {READABLE}", path=str(path), token=token)
     if token is not None and str(data["token"]) != token:
         raise DatasetError(f"the file holds scene {str(data['token'])!r}", path=str(path), token=token)
     offsets = data["agent_offsets"]

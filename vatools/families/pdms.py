@@ -89,8 +89,22 @@ class PdmsFamily(MetricFamily):
                 for p in plan_problems(s.token, predictions[s.token])]
 
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
-        """Per-scene PDMS of ``samples`` that have a scene; the others are counted as not eligible."""
-        scenes, plans, not_eligible = [], [], []
+        """Per-scene PDMS of ``samples`` that have a scene; the others are counted as not eligible.
+
+        Scenes are read and scored :data:`~vatools.metrics.pdms.batch.BATCH` at a time, so a shard holds one
+        batch of scenes (maps, boxes) in memory, never the whole split.
+        """
+        v2 = self._record().get("navsim_version", 1) == 2
+        results, previous, not_eligible = [], [], []
+        scenes, plans = [], []
+
+        def flush():
+            # v2 keeps each agent's 41 simulated states until EC is injected across batches and shards (merge)
+            results.extend(pdms.score_scenes(scenes, plans, protocol=self.options.protocol, keep_states=v2))
+            previous.extend(s.previous_token for s in scenes)
+            scenes.clear()
+            plans.clear()
+
         for s in samples:
             record = context.loader.pdm_scene(s.token)
             if record is None:
@@ -102,13 +116,12 @@ class PdmsFamily(MetricFamily):
                 raise PredictionsFileError(problems[0].message, token=s.token, column="trajectory")
             scenes.append(pdms.PDMScene.coerce(record))
             plans.append(p.trajectory[:8])
-        v2 = self._record().get("navsim_version", 1) == 2
-        # v2 keeps each agent's 41 simulated states until EC is injected across shards in merge
-        results = pdms.score_scenes(scenes, plans, protocol=self.options.protocol, keep_states=v2)
+            if len(scenes) == pdms.batch.BATCH:
+                flush()
+        flush()
         acc = pdms.PDMSAccumulator(self.options.protocol)
         acc.update(results)
-        return {"state": acc.state_dict(), "results": results, "not_eligible": not_eligible,
-                "previous": [s.previous_token for s in scenes]}
+        return {"state": acc.state_dict(), "results": results, "not_eligible": not_eligible, "previous": previous}
 
     def _record(self) -> dict:
         return protocols.load("pdms", self.options.protocol)
