@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import os
 import pickle
-import sys
 import types
-from dataclasses import dataclass
 
+import navsim_pickles
 import numpy as np
 import pytest
 
@@ -21,45 +20,16 @@ from vatools.synthetic.export import write_navsim
 from vatools.synthetic.samples import default_camera
 from vatools.synthetic.world import make_scene
 
-
-def _module(name: str) -> types.ModuleType:
-    module = types.ModuleType(name)
-    sys.modules[name] = module
-    return module
-
-
-# Classes with NAVSIM's and nuPlan's module paths and fields, so that pickle writes the same globals NAVSIM's
-# run_create_submission_pickle.py writes (these exist only while the test runs; vatools never imports them).
-@dataclass
-class TrajectorySampling:
-    num_poses: int = 8
-    time_horizon: float = 4.0
-    interval_length: float = 0.5
-
-
-@dataclass
-class Trajectory:
-    poses: np.ndarray
-    trajectory_sampling: TrajectorySampling
+# NAVSIM's Trajectory and nuPlan's TrajectorySampling with their module paths and fields, so that pickle writes
+# the globals run_create_submission_pickle.py writes (registered only while these tests run)
+Trajectory, TrajectorySampling = navsim_pickles.Trajectory, navsim_pickles.TrajectorySampling
 
 
 @pytest.fixture(scope="module", autouse=True)
 def navsim_classes():
-    paths = {Trajectory: "navsim.common.dataclasses",
-             TrajectorySampling: "nuplan.planning.simulation.trajectory.trajectory_sampling"}
-    names = {".".join(p.split(".")[:k]) for p in paths.values() for k in range(1, p.count(".") + 2)}
-    saved = {n: sys.modules.get(n) for n in names}
-    for name in sorted(names):
-        _module(name)
-    for cls, name in paths.items():
-        cls.__module__ = name
-        setattr(sys.modules[name], cls.__name__, cls)
+    saved = navsim_pickles.install()
     yield
-    for name, module in saved.items():
-        if module is None:
-            sys.modules.pop(name, None)
-        else:
-            sys.modules[name] = module
+    navsim_pickles.restore(saved)
 
 
 def _submission(trajectories: dict) -> dict:
