@@ -31,7 +31,8 @@ class SupportsPDMScenes(Protocol):
 
     ``pdm_scene(token)`` returns a mapping with the fields of :class:`vatools.metrics.pdms.PDMScene`
     (global frame; see that class), or None when the sample has no scene (e.g. less than 5 s of future).
-    Loaders return raw records and never import the scorer.
+    Loaders return raw records and never import the scorer. A loader whose records are costly to read may
+    also offer ``has_pdm_scene(token) -> bool``, which the PDMS family uses to check plans without reading.
     """
 
     def pdm_scene(self, token: str) -> Mapping | None:

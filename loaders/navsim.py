@@ -271,6 +271,17 @@ class NavsimLoader(SampleIndex):
                 return read_scene_file(cached, token)
         return self.pdm_scene_from_logs(token)
 
+    def has_pdm_scene(self, token: str) -> bool:
+        """Whether :meth:`pdm_scene` of ``token`` is a record (not None), without reading it."""
+        if self.metric_cache is not None and token in self.metric_cache.paths:
+            return True
+        if self.scene_cache is not None and (self.scene_cache / f"{token}.npz").is_file():
+            return True
+        if self.maps_dir is None or not (self.maps_dir / f"{token}.json").exists():
+            return False
+        frames, cur, _ = self._scenes[token]
+        return cur + self.PDMS_FRAMES <= len(frames)
+
     def pdm_scene_from_logs(self, token: str) -> dict | None:
         """:meth:`pdm_scene` computed from the log pickles and the map record (never from the scene cache)."""
         if self.maps_dir is None:

@@ -87,3 +87,18 @@ def test_the_cache_builds_resumes_and_scores_as_the_logs_do(tmp_path, navsim_roo
     per_token = [(r["token"], r.get("pdms")) for r in cached.per_sample]
     assert per_token == [(r["token"], r.get("pdms")) for r in direct.per_sample]
     assert sum(v is not None and np.isfinite(v) for _, v in per_token) == len(scored)
+
+
+def test_has_pdm_scene_agrees_with_pdm_scene(tmp_path, navsim_root):
+    # logs + map records (every NAVSIM window has 5 s of future), then no map records and a scene cache for half
+    # of the tokens: the cheap check says exactly which tokens have a record
+    loader = NavsimLoader(navsim_root, "mini", verify="none")
+    tokens = loader.tokens()
+    with_scene = [t for t in tokens if loader.pdm_scene(t) is not None]
+    assert len(with_scene) > 1
+    assert [loader.has_pdm_scene(t) for t in tokens] == [t in with_scene for t in tokens]
+    for t in with_scene[: len(with_scene) // 2]:
+        write_scene_file(tmp_path / f"{t}.npz", loader.pdm_scene(t))
+    no_maps = NavsimLoader(navsim_root, "mini", verify="none", maps_dir=tmp_path / "none", scene_cache=tmp_path)
+    found = [no_maps.has_pdm_scene(t) for t in tokens]
+    assert found == [no_maps.pdm_scene(t) is not None for t in tokens] and 0 < sum(found) < len(tokens)

@@ -85,8 +85,9 @@ class PdmsFamily(MetricFamily):
 
     def check(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> list:
         """Plans of the samples that have a PDMS scene must be 8 (x, y, yaw) poses at 0.5 s."""
-        return [p for s in samples if context.loader.pdm_scene(s.token) is not None
-                for p in plan_problems(s.token, predictions[s.token])]
+        # a loader that can say whether a scene exists without reading it (has_pdm_scene) is not read twice
+        has = getattr(context.loader, "has_pdm_scene", None) or (lambda t: context.loader.pdm_scene(t) is not None)
+        return [p for s in samples if has(s.token) for p in plan_problems(s.token, predictions[s.token])]
 
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
         """Per-scene PDMS of ``samples`` that have a scene; the others are counted as not eligible.
