@@ -26,6 +26,7 @@ by name, so nothing in the file runs. :func:`scene_record` turns one cache into 
 from __future__ import annotations
 
 import csv
+import io
 import lzma
 import math
 import pickle
@@ -132,8 +133,6 @@ def read_metric_cache(path) -> StandIn:
         raise DatasetError("metric cache file not found", path=str(path)) from None
     except (OSError, lzma.LZMAError, EOFError) as exc:
         raise DatasetError(f"not a readable lzma stream ({exc})", path=str(path)) from None
-    import io
-
     try:
         cache = _CacheUnpickler(io.BytesIO(raw), stand_ins=STAND_INS).load()
     except pickle.UnpicklingError as exc:
