@@ -25,13 +25,13 @@ GT future, so it is marked privileged.
 
 from __future__ import annotations
 
-import math
 import pickle
 from pathlib import Path
 
 import numpy as np
 
 from vatools.errors import DatasetError
+from vatools.frames import rotate_points, yaw_from_quaternion
 from vatools.schema import AgentBoxes, Sample
 
 from .base import SampleIndex
@@ -71,16 +71,6 @@ def read_infos(path) -> tuple[str, list[dict]]:
     raise DatasetError("not an mmdet3d info pickle: expected a dict with 'infos' or 'data_list'", path=str(path))
 
 
-def _yaw_of_quaternion(q) -> float:
-    w, x, y, z = (float(v) for v in q)
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _rotate(xy: np.ndarray, theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], -1)
-
-
 def _field(info: dict, key: str, path: str, token: str, shape=None) -> np.ndarray:
     if key not in info:
         raise DatasetError(f"info lacks {key!r}", path=path, token=token, field=key)
@@ -107,8 +97,8 @@ def planning_sample(info: dict, path: str, dataset: str = "nuscenes_infos") -> S
         raise DatasetError("info has no token", path=path, field="token")
     fut = _field(info, "gt_ego_fut_trajs", path, token, (None, 2))
     mask = _field(info, "gt_ego_fut_masks", path, token, (len(fut),)) > 0.5
-    theta = _yaw_of_quaternion(_field(info, "lidar2ego_rotation", path, token, (4,)))
-    xy = _rotate(np.cumsum(fut, axis=0), theta)
+    theta = float(yaw_from_quaternion(_field(info, "lidar2ego_rotation", path, token, (4,))))
+    xy = rotate_points(np.cumsum(fut, axis=0), theta)
     can = _field(info, "can_bus", path, token, (18,)) if "can_bus" in info else np.zeros(18)
     cmd = np.asarray(info.get("gt_ego_fut_cmd", np.zeros(3)), np.float64)
     command = COMMANDS[int(np.argmax(cmd))] if cmd.shape == (3,) and cmd.any() else None
@@ -138,7 +128,7 @@ def _agents(info: dict, theta: float, path: str, token: str, steps: int) -> Agen
     size = np.broadcast_to(np.stack([boxes[:, 4], boxes[:, 3]], -1) if n else np.zeros((0, 2)), (steps + 1, n, 2))
     valid = np.concatenate([np.ones((1, n), bool), masks.T])
     category = np.array([CLASS_CATEGORY.get(c, c) for c in names], dtype=object)
-    return AgentBoxes(centers=_rotate(centre, theta), size=np.array(size), yaw=yaw, valid=valid,
+    return AgentBoxes(centers=rotate_points(centre, theta), size=np.array(size), yaw=yaw, valid=valid,
                       category=category, track_id=np.array([str(i) for i in range(n)], dtype=object), token=token)
 
 

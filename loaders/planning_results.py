@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from vatools.errors import DatasetError
+from vatools.frames import rotate_points, yaw_from_quaternion
 
 from .common import RestrictedUnpickler, StandIn
-from .mmdet3d_info import _rotate, _yaw_of_quaternion, headings, read_infos
+from .mmdet3d_info import headings, read_infos
 
 FORMATS = ("vad",)
 _BOXES = ("LiDARInstance3DBoxes", "CameraInstance3DBoxes", "DepthInstance3DBoxes")
@@ -95,7 +96,7 @@ def read_vad_results(path, infos_path) -> dict[str, np.ndarray]:
             raise DatasetError(f"entry {i}: ego_fut_preds {preds.shape} and ego_fut_cmd {cmd.shape} do not match",
                                path=str(path), token=token, field="ego_fut_preds")
         plan = np.cumsum(preds[int(np.flatnonzero(cmd)[0])], axis=0)       # VAD: the first set command
-        xy = _rotate(plan, _yaw_of_quaternion(info["lidar2ego_rotation"]))
+        xy = rotate_points(plan, float(yaw_from_quaternion(info["lidar2ego_rotation"])))
         out[token] = np.concatenate([xy, headings(xy)[:, None]], 1)
     return out
 

@@ -47,7 +47,8 @@ def score_scenes(scenes: Sequence[PDMScene], plans: Sequence, *, protocol: str |
         results += _score_batch(scenes[start:start + BATCH], plans[start:start + BATCH], proto, on_error,
                                 keep_states or v2)
     if v2:
-        inject_extended_comfort(results, [PDMScene.coerce(s).previous_token for s in scenes], proto)
+        previous = [s.previous_token if isinstance(s, PDMScene) else s.get("previous_token") for s in scenes]
+        inject_extended_comfort(results, previous, proto)
         if not keep_states:
             for r in results:
                 r.states = None
@@ -117,29 +118,27 @@ def _v2_inputs(scene: PDMScene, proto: dict):
     return human, past
 
 
+def _where_given(values: list, compute) -> list:
+    """``compute(stacked values, rows)`` for the entries that are not None, None elsewhere (one batched call)."""
+    out: list = [None] * len(values)
+    rows = [j for j, v in enumerate(values) if v is not None]
+    if rows:
+        for j, r in zip(rows, compute(np.stack([values[j] for j in rows]), rows), strict=True):
+            out[j] = r
+    return out
+
+
 def _history_checks(sims, pasts, proto) -> list:
     """Per scene, the v2 comfort checks ``(2, 6)`` of its states after the logged past, or None without one."""
-    out: list = [None] * len(pasts)
-    have = [j for j, p in enumerate(pasts) if p is not None]
-    if have:
-        past = np.stack([pasts[j] for j in have])                                          # (M, 14, 11)
-        padded = np.concatenate([np.repeat(past[:, None], 2, axis=1), sims[have]], axis=2)  # (M, 2, 55, 11)
-        checks = comfort_checks(padded, proto["dt_s"], version=2)
-        for k, j in enumerate(have):
-            out[j] = checks[k]
-    return out
+    def checks(past, rows):                                                    # past (M, 14, 11)
+        padded = np.concatenate([np.repeat(past[:, None], 2, axis=1), sims[rows]], axis=2)  # (M, 2, 55, 11)
+        return comfort_checks(padded, proto["dt_s"], version=2)
+    return _where_given(pasts, checks)
 
 
 def _simulate_humans(inits, humans) -> list:
     """The simulated logged plans ``(41, 11)`` where the human filter applies, else None."""
-    out: list = [None] * len(humans)
-    have = [j for j, h in enumerate(humans) if h is not None]
-    if have:
-        plans = np.stack([humans[j] for j in have])
-        sims = simulate(interpolate_trajectory(inits[have], plans), inits[have])
-        for k, j in enumerate(have):
-            out[j] = sims[k]
-    return out
+    return _where_given(humans, lambda plans, rows: simulate(interpolate_trajectory(inits[rows], plans), inits[rows]))
 
 
 def inject_extended_comfort(results: Sequence[PDMSResult], previous_tokens: Sequence[str | None],

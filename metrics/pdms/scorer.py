@@ -434,17 +434,14 @@ def _score_one_v2(scene, states, checks, inputs, proto, keep_states: bool, human
             checks = np.concatenate([checks, np.ones((1, checks.shape[1]), bool)])
     sub = score_proposals(states, obs, area, scene.route_lane_ids, line, proto, red_lights=red,
                           history_checks=checks)
-    if human_states is not None and checks is None:
-        sub["hc"] = np.ones(len(states))
     pair = _take(sub, [0, 1])
     agg = aggregate_proposals(pair, proto)
     values = {name: float((agg if key == "ep" else pair)[key][a]) for key, name in FILTERED.items()}
     forgiven = None
     if human_states is not None:
-        # NAVSIM's human filter: the logged plan scored alone, without history (HC = 1); a sub-score it
-        # fails exactly (0, not 0.5) is set to 1 for the agent
+        # NAVSIM's human filter: the logged plan scored alone, without history (its padded checks pass: HC = 1);
+        # a sub-score it fails exactly (0, not 0.5) is set to 1 for the agent
         human = _take(sub, [2])
-        human["hc"] = np.ones(1)
         human_ep = aggregate_proposals(human, proto)["ep"]
         forgiven = tuple(name for key, name in FILTERED.items()
                          if float((human_ep if key == "ep" else human[key])[0]) == 0.0)
