@@ -13,6 +13,8 @@ vad        200²   0.5   same, rows through diag(1,-1)  rows trunc(200 - (rc_f +
 bevplanner 1000²  0.1   trunc((p - bx) / dx)           footprint rotated by the waypoint heading, rounded
                                                         half-to-even, then trunc(w/dx + rc); grid [left, forward]
 universe   200²   0.5   as vad                         as vad, with a PIL-filled footprint
+universe_  1000²  0.1   PIL, float vertices            the oriented box drawn by PIL at float vertices, per step
+nuscenes
 ========== ====== ===== ============================== ====================================================
 
 ``bx`` is the centre of the first cell (-49.75 at 0.5 m, -49.95 at 0.1 m). The footprint ``rc`` is the set
@@ -37,7 +39,9 @@ import numpy as np
 
 from .errors import MetricError
 
-STYLES = ("stp3", "uniad", "vad", "bevplanner", "universe")
+STYLES = ("stp3", "uniad", "vad", "bevplanner", "universe", "universe_nuscenes")
+#: styles drawn from float vertices by :func:`float_pil_overlaps` (the timestamp-based path only)
+FLOAT_STYLES = ("universe_nuscenes",)
 #: styles that fill with PIL's ImageDraw.polygon (the others with cv2.fillPoly)
 PIL_STYLES = ("universe",)
 
@@ -333,4 +337,68 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
         rows = q[..., 0] - lo[tiles, 0][:, None] + ((slot[tiles] - start) * tile_h)[:, None]
         cols = q[..., 1] - lo[tiles, 1][:, None]
         hits[pn[tiles], pt[tiles]] = canvas[rows, cols].any(-1)
+    return hits
+
+
+#: the UNIVERSE release's nuScenes raster (``infer_nuscenes.py``): 1000 x 1000 cells of 0.1 m over ±50 m, a
+#: point (x, y) in metres at image position ((x + 50) / 0.1, (y + 50) / 0.1) = (column, row), float vertices
+FLOAT_PIL_SIZE = 1000
+FLOAT_PIL_DX = 0.1
+
+
+def to_float_pixels(xy: np.ndarray) -> np.ndarray:
+    """Ego-frame metres ``(..., 2)`` -> the float PIL image coordinates (column, row) of the nuScenes raster."""
+    return (np.asarray(xy, np.float64) + FLOAT_PIL_SIZE * FLOAT_PIL_DX / 2) / FLOAT_PIL_DX
+
+
+def _float_fill(shape, polygons, offset) -> np.ndarray:
+    """PIL's ``polygon(fill=1, outline=1)`` of float-vertex polygons (image coordinates minus ``offset``)."""
+    from PIL import Image, ImageDraw
+
+    image = Image.new("1", (int(shape[1]), int(shape[0])), 0)
+    draw = ImageDraw.Draw(image)
+    for poly in polygons:
+        draw.polygon([(float(c) - offset[0], float(r) - offset[1]) for c, r in poly], fill=1, outline=1)
+    return np.asarray(image, dtype=np.uint8) > 0
+
+
+def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, pair_a: np.ndarray) -> np.ndarray:
+    """Whether each ego polygon's PIL fill shares a pixel with the union of its agents' fills.
+
+    Args:
+        ego: ``(Q, 4, 2)`` ego corners, float image coordinates (:func:`to_float_pixels`).
+        agents: ``(K, 4, 2)`` agent corners, same coordinates.
+        pair_n: the ego query of each candidate pair.
+        pair_a: the agent of each candidate pair (which may touch that query's ego box).
+
+    Returns:
+        ``(Q,)`` bools, equal to drawing each query's ego box and every candidate box into two full
+        1000 x 1000 images (mode ``"1"``, ``fill=1, outline=1``) and testing the AND.
+
+    Pillow fills float vertices exactly where an integer translation moves them along, but its clipping at
+    the image border changes pixels next to the border. So a query whose polygons all lie inside the image
+    (one pixel of margin) is drawn into a private tile holding every polygon whole, shifted by an integer
+    offset; the rare query with a polygon across the border is drawn into the full image.
+    """
+    hits = np.zeros(len(ego), bool)
+    if len(pair_n) == 0:
+        return hits
+    order = np.argsort(pair_n, kind="stable")
+    pair_n, pair_a = pair_n[order], pair_a[order]
+    starts = np.flatnonzero(np.r_[True, pair_n[1:] != pair_n[:-1]])
+    ends = np.r_[starts[1:], len(pair_n)]
+    size = FLOAT_PIL_SIZE
+    for s, e in zip(starts, ends, strict=True):
+        q = int(pair_n[s])
+        polys = np.concatenate([ego[q:q + 1], agents[pair_a[s:e]]])
+        lo, hi = polys.reshape(-1, 2).min(0), polys.reshape(-1, 2).max(0)
+        if (lo >= 1).all() and (hi <= size - 2).all():
+            origin = np.floor(lo) - 2
+            shape = (int(np.ceil(hi[1]) - origin[1]) + 3, int(np.ceil(hi[0]) - origin[0]) + 3)
+        else:
+            origin, shape = np.zeros(2), (size, size)
+        mine = _float_fill(shape, polys[:1], origin)
+        if not mine.any():
+            continue
+        hits[q] = (mine & _float_fill(shape, polys[1:], origin)).any()
     return hits

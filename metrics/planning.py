@@ -22,6 +22,16 @@ into every result. Presets (JSON files in ``protocols/planning/``):
 - ``universe_b2d_legacy``: the UNIVERSE release's Bench2Drive metric (``b2d_planning_metrics.py``) — VAD's
   0.5 m raster rows filled with PIL (a 40-cell footprint), vehicles and pedestrians seen now, GT masking,
   float32 L2, averages up to t over the steps a sample has (``clip_horizon``).
+- ``universe_nuscenes_legacy``: the UNIVERSE release's nuScenes metric (``infer_nuscenes.py``), on real GT
+  timestamps (:mod:`~vatools.metrics.planning_timed`): L2 between prediction and GT both interpolated at the
+  horizon (the VAD-style mean over the GT steps up to it as ``l2_avg_to``), a 0.1 m PIL raster at float
+  vertices with every annotated category, GT masking, collision averaged over the GT steps up to t, no
+  average over the horizons. Its quirks, kept: a GT keyframe 1e-6 s or more after a horizon (1.0003 s) is
+  outside that horizon's window; one before 0.5 s (0.4999 s) cannot be read from the prediction and is
+  skipped (a 1 s window may then be empty and the token left out of the 1 s averages); the ego box's yaw is
+  reset to 0 (not held) below 1 m steps, and an unreadable step does not move the next step's start; the
+  anchor pose is CAM_FRONT's ``ego_pose`` (``NuScenesLoader(pose_channel="CAM_FRONT")``). The ``vatools``
+  default has none of these.
 
 Counting at horizon t (K = t / dt steps): ``*_at_t`` is the value at step K; ``*_avg_to_t`` the per-sample
 mean over steps 1..K; ``collision_any_to_t`` whether any step 1..K collides. ``*_avg`` is the plain mean of
@@ -36,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import bev_raster, exact_sum, protocols
+from . import bev_raster, exact_sum, planning_timed, protocols
 from .errors import MetricError
 from .geometry import boxes_overlap, headings_from_waypoints, point_in_box
 
@@ -55,6 +65,7 @@ COLLISION_METHODS = ("exact", "raster")
 INVALID_POLICIES = ("drop", "mask_and_count", "mask_and_exclude", "clip_horizon")
 COUNTINGS = ("per_step", "average_to_t", "any_to_t")
 AGENT_STEPS = ("per_step", "seen_now", "tracked_from_now")
+TIME_BASES = ("nominal", "timestamps")
 PRESETS = protocols.names("planning")
 
 
@@ -82,6 +93,10 @@ class PlanningConventions:
         l2_dtype: ``float64``, or ``float32`` as the anchors that compute L2 in single precision.
         l2_counting, collision_counting: what ``reported`` shows (``per_step``, ``average_to_t``, ``any_to_t``).
         vad_point_probe_bug: reproduce VAD's shifted point probe (vad style only).
+        time_base: ``nominal`` (step k is at ``k * dt_s``) or ``timestamps`` (GT step k is at its real time
+            ``gt_times_s``; :mod:`~vatools.metrics.planning_timed` interpolates to the GT times and horizons).
+        gt_lookahead_steps: GT steps past the last horizon used (when present) to interpolate GT at a horizon.
+        report_average: whether ``reported`` has the ``@avg`` mean of the horizons.
     """
 
     name: str = "vatools"
@@ -105,6 +120,9 @@ class PlanningConventions:
     collision_counting: str = "any_to_t"
     vad_point_probe_bug: bool = False
     l2_dtype: str = "float64"
+    time_base: str = "nominal"
+    gt_lookahead_steps: int = 0
+    report_average: bool = True
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -117,12 +135,17 @@ class PlanningConventions:
                                      ("collision_counting", self.collision_counting, COUNTINGS),
                                      ("agent_steps", self.agent_steps, AGENT_STEPS),
                                      ("short_step", self.short_step, ("hold", "zero")),
-                                     ("l2_dtype", self.l2_dtype, ("float64", "float32"))):
+                                     ("l2_dtype", self.l2_dtype, ("float64", "float32")),
+                                     ("time_base", self.time_base, TIME_BASES)):
             if value not in allowed:
                 raise MetricError(f"PlanningConventions.{name}: {value!r} is not one of {allowed}")
         if self.collision_method == "raster" and self.raster_style not in bev_raster.STYLES:
             raise MetricError(f"PlanningConventions.raster_style: {self.raster_style!r} is not one of "
                              f"{bev_raster.STYLES}")
+        if (self.time_base == "timestamps") != (self.raster_style in bev_raster.FLOAT_STYLES):
+            raise MetricError(f"PlanningConventions: time_base 'timestamps' goes with raster_style "
+                              f"{bev_raster.FLOAT_STYLES} and only with it (got {self.time_base!r}, "
+                              f"{self.raster_style!r})")
         for h in self.horizons_s:
             k = h / self.dt_s
             if h <= 0 or abs(k - round(k)) > 1e-9:
@@ -196,7 +219,7 @@ def _as_conventions(conventions) -> PlanningConventions:
     raise TypeError(f"conventions must be a preset name or PlanningConventions, got {type(conventions).__name__}")
 
 
-def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
+def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_times_s=None):
     def arr(name, value, shape, dtype=np.float64):
         a = np.asarray(value, dtype=dtype)
         if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
@@ -212,13 +235,20 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
     if pred.shape[1] < T:
         raise MetricError(f"pred_xy: shape {pred.shape} has fewer than {T} steps")
     valid = arr("gt_valid", gt_valid, (N, T_in), bool) if gt_valid is not None else np.ones((N, T_in), bool)
+    if not np.isfinite(gt[valid]).all():
+        n, k = np.argwhere(~np.isfinite(gt).all(-1) & valid)[0]
+        raise MetricError(f"gt_xy: non-finite value at a valid step: sample {n}, step {k} (shape {gt.shape})")
+    times = None       # nominal: the timed path takes dt_s * k
+    if gt_times_s is not None:
+        times = arr("gt_times_s", gt_times_s, (N, T_in))
+        if not np.isfinite(times[valid]).all():
+            n, k = np.argwhere(~np.isfinite(times) & valid)[0]
+            raise MetricError(f"gt_times_s: non-finite time at a valid step: sample {n}, step {k}")
+    ext = (gt, valid, times)
     pred, gt, valid = pred[:, :T], gt[:, :T], valid[:, :T]
     if not np.isfinite(pred).all():
         n, k = np.argwhere(~np.isfinite(pred).all(-1))[0]
         raise MetricError(f"pred_xy: non-finite value at sample {n}, step {k} (shape {pred.shape})")
-    if not np.isfinite(gt[valid]).all():
-        n, k = np.argwhere(~np.isfinite(gt).all(-1) & valid)[0]
-        raise MetricError(f"gt_xy: non-finite value at a valid step: sample {n}, step {k} (shape {gt.shape})")
     yaws: list[np.ndarray | None] = []
     for name, y in (("pred_yaw", pred_yaw), ("gt_yaw", gt_yaw)):
         if y is None:
@@ -264,7 +294,7 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T):
         n, a = np.argwhere(bad)[0]
         raise MetricError(f"agents['category']: unknown category {cat[n, a]!r} at sample {n}, agent {a} "
                          f"(shape {cat.shape}); expected nuScenes names such as 'vehicle.car'")
-    return pred, gt, valid, yaws, (a_xy, a_yaw, a_size, cat, a_valid)
+    return pred, gt, valid, yaws, (a_xy, a_yaw, a_size, cat, a_valid), ext
 
 
 def _has(agents, key) -> bool:
@@ -357,14 +387,17 @@ class _Checked:
     agent_boxes: np.ndarray      # (N, A, T+1, 5): x, y, yaw, length, width
     category: np.ndarray
     agent_valid: np.ndarray
+    gt_ext: np.ndarray           # (N, S, 2), S >= T: every GT step passed in (lookahead of the timed path)
+    valid_ext: np.ndarray        # (N, S)
+    gt_times: np.ndarray | None  # (N, S) seconds after the anchor, None for the nominal grid
 
     @classmethod
-    def of(cls, pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T) -> _Checked:
-        pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid) = _check_inputs(
-            pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T)
+    def of(cls, pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_times_s=None) -> _Checked:
+        pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid), ext = _check_inputs(
+            pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_times_s)
         size = np.broadcast_to(a_size[:, :, None, :], a_xy.shape)
         boxes = np.concatenate([a_xy, a_yaw[..., None], size], -1)
-        return cls(pred, gt, valid, p_yaw, g_yaw, boxes, cat, a_valid)
+        return cls(pred, gt, valid, p_yaw, g_yaw, boxes, cat, a_valid, *ext)
 
     def part(self, rows: slice, T: int) -> _Checked:
         """Samples ``rows``, truncated to ``T`` steps."""
@@ -372,7 +405,8 @@ class _Checked:
             return None if a is None else a[rows, :steps]
         return _Checked(cut(self.pred, T), cut(self.gt, T), cut(self.valid, T), cut(self.pred_yaw, T),
                         cut(self.gt_yaw, T), self.agent_boxes[rows, :, :T + 1], self.category[rows],
-                        self.agent_valid[rows, :, :T + 1])
+                        self.agent_valid[rows, :, :T + 1], self.gt_ext[rows], self.valid_ext[rows],
+                        None if self.gt_times is None else self.gt_times[rows])
 
 
 def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
@@ -390,6 +424,8 @@ def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
 
     active_key = ("active", conv.occupancy_classes, conv.agent_steps, T)
     active = shared(active_key, lambda: _agent_active(conv, x.category, x.agent_valid))
+    if conv.time_base == "timestamps":
+        return planning_timed.per_sample(conv, x, active)
     heading_key = (conv.yaw_mode, conv.min_step_m, conv.short_step, T)
     gt_xy = shared(("gt_xy", T), lambda: np.where(x.valid[..., None], x.gt, 0.0))
     pred_heading, yaw_source = shared(("pred_heading", *heading_key), lambda: _headings(conv, x.pred, x.pred_yaw))
@@ -423,14 +459,14 @@ def _l2(x, dtype: str) -> np.ndarray:
 
 
 def per_sample_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
-                       gt_yaw=None) -> tuple[dict, PlanningConventions]:
+                       gt_yaw=None, gt_times_s=None) -> tuple[dict, PlanningConventions]:
     """Per-sample ``(N, T)`` arrays of L2 and collisions under ``conventions``.
 
     ``l2`` (NaN at invalid steps), ``box_collision``, ``point_collision`` (after GT masking if the
     conventions mask), ``gt_box_collision``, ``valid``; plus ``yaw_source``.
     """
     conv = _as_conventions(conventions)
-    x = _Checked.of(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, conv.num_steps)
+    x = _Checked.of(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, conv.num_steps, gt_times_s)
     return _per_sample(conv, x, {}), conv
 
 
@@ -439,7 +475,7 @@ CHUNK = 2048
 
 
 def update_accumulators(accumulators, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None,
-                        gt_yaw=None) -> list[dict]:
+                        gt_yaw=None, gt_times_s=None) -> list[dict]:
     """Add one batch to several accumulators (one per preset) at the cost of the work they do not share.
 
     Inputs are checked once for the longest preset; agent activity, headings and GT-pass collisions are
@@ -450,7 +486,7 @@ def update_accumulators(accumulators, pred_xy, gt_xy, gt_valid, agents, *, pred_
     if not accumulators:
         return []
     T = max(acc.conventions.num_steps for acc in accumulators)
-    x = _Checked.of(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T)
+    x = _Checked.of(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_times_s)
     N = x.pred.shape[0]
     parts: list[list[dict]] = [[] for _ in accumulators]
     for start in range(0, max(N, 1), CHUNK):
@@ -499,9 +535,10 @@ class OpenLoopAccumulator:
         self.sums[key] = self.sums.get(key, 0) + exact_sum.scaled(np.asarray(values, np.float64)[used])
         self.counts[key] = self.counts.get(key, 0) + int(used.sum())
 
-    def update(self, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None, gt_yaw=None) -> dict:
+    def update(self, pred_xy, gt_xy, gt_valid, agents, *, pred_yaw=None, gt_yaw=None, gt_times_s=None) -> dict:
         """Add a batch (arguments as :func:`open_loop_metrics`); returns its per-sample arrays."""
-        return update_accumulators([self], pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)[0]
+        return update_accumulators([self], pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw,
+                                   gt_times_s=gt_times_s)[0]
 
     def _accumulate(self, per: dict) -> dict:
         """Add the per-sample arrays of one chunk; returns them with ``used``."""
@@ -514,6 +551,15 @@ class OpenLoopAccumulator:
         have = np.argmin(np.concatenate([valid, np.zeros((N, 1), bool)], 1), axis=1)
         used_any = {"drop": full, "mask_and_count": np.ones(N, bool), "clip_horizon": have > 0,
                     "mask_and_exclude": valid[:, conv.steps_of(min(conv.horizons_s)) - 1]}[conv.invalid_policy]
+        if "horizon_values" in per:   # the timestamp path: values per horizon, each with its own samples
+            for tag, values in per["horizon_values"].items():
+                for family, (value, used) in values.items():
+                    self._add(f"{family}_{tag}", value, used)
+            used_any = next(iter(per["horizon_values"].values()))["l2_at"][1]
+            self.num_samples += N
+            self.num_used += int(used_any.sum())
+            self.num_gt_collisions += int(per["gt_box_collision"].any(1).sum())
+            return {**{k: v for k, v in per.items() if k != "horizon_values"}, "used": used_any}
         l2 = np.where(valid, per["l2"], per["l2"].dtype.type(0))
         box = per["box_collision"].astype(np.float64)
         point = per["point_collision"].astype(np.float64)
@@ -583,6 +629,8 @@ class OpenLoopAccumulator:
         tags = [f"{h:g}s" for h in conv.horizons_s]
         for family in ("l2_at", "l2_avg_to", "collision_at", "collision_avg_to", "collision_any_to",
                        "point_collision_at", "point_collision_avg_to"):
+            if f"{family}_{tags[0]}" not in out:   # a family the conventions do not compute (no point probe)
+                continue
             out[f"{family}_avg"] = float(np.mean([out[f"{family}_{t}"] for t in tags])) if tags else float("nan")
         out["n"] = {k: self.counts[k] for k in sorted(self.counts)}
         out["num_samples"] = self.num_samples
@@ -594,10 +642,12 @@ class OpenLoopAccumulator:
         reported = {}
         for h, t in zip(conv.horizons_s, tags, strict=True):
             reported[f"L2@{h:g}s"] = out[f"{l2_key}_{t}"]
-        reported["L2@avg"] = out[f"{l2_key}_avg"]
+        if conv.report_average:
+            reported["L2@avg"] = out[f"{l2_key}_avg"]
         for h, t in zip(conv.horizons_s, tags, strict=True):
             reported[f"Col@{h:g}s"] = out[f"{col_key}_{t}"]
-        reported["Col@avg"] = out[f"{col_key}_avg"]
+        if conv.report_average:
+            reported["Col@avg"] = out[f"{col_key}_avg"]
         out["reported"] = reported
         out["reported_as"] = {"L2": l2_key, "Col": col_key}
         return out
@@ -619,7 +669,7 @@ class OpenLoopAccumulator:
 
 
 def open_loop_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools", pred_yaw=None,
-                      gt_yaw=None) -> OpenLoopResult:
+                      gt_yaw=None, gt_times_s=None) -> OpenLoopResult:
     """L2 and collision of predicted trajectories under ``conventions`` (a preset name or object).
 
     Returns:
@@ -639,18 +689,19 @@ def open_loop_metrics(pred_xy, gt_xy, gt_valid, agents, *, conventions="vatools"
         (0.3, 0.0)
     """
     acc = OpenLoopAccumulator(conventions)
-    per = acc.update(pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)
+    per = acc.update(pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw, gt_times_s=gt_times_s)
     return OpenLoopResult(per, acc.compute(), acc.conventions)
 
 
 def open_loop_metrics_by_preset(pred_xy, gt_xy, gt_valid, agents, *, presets=PRESETS, pred_yaw=None,
-                                gt_yaw=None) -> dict[str, OpenLoopResult]:
+                                gt_yaw=None, gt_times_s=None) -> dict[str, OpenLoopResult]:
     """:func:`open_loop_metrics` under several conventions at once, sharing the work they have in common.
 
     ``presets``: preset names or :class:`PlanningConventions` (keyed by their ``name``). Each result equals
     ``open_loop_metrics(..., conventions=preset)``.
     """
     accs = [OpenLoopAccumulator(p) for p in presets]
-    pers = update_accumulators(accs, pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw)
+    pers = update_accumulators(accs, pred_xy, gt_xy, gt_valid, agents, pred_yaw=pred_yaw, gt_yaw=gt_yaw,
+                               gt_times_s=gt_times_s)
     return {acc.conventions.name: OpenLoopResult(per, acc.compute(), acc.conventions)
             for acc, per in zip(accs, pers, strict=True)}

@@ -61,9 +61,12 @@ def test_l2_linear_error_both_protocols():
         s = run(preset, pred, gt, NO_AGENTS, pred_yaw=np.zeros((1, T)))
         assert [s[f"l2_at_{t}s"] for t in (1, 2, 3)] == pytest.approx([0.2, 0.4, 0.6])
         assert [s[f"l2_avg_to_{t}s"] for t in (1, 2, 3)] == pytest.approx([0.15, 0.25, 0.35])
-        expect = [0.2, 0.4, 0.6] if preset in ("uniad_legacy", "vatools") else [0.15, 0.25, 0.35]
+        per_step = ("uniad_legacy", "vatools", "universe_nuscenes_legacy")
+        expect = [0.2, 0.4, 0.6] if preset in per_step else [0.15, 0.25, 0.35]
         assert [s["reported"][f"L2@{t}s"] for t in (1, 2, 3)] == pytest.approx(expect), preset
-        assert s["reported"]["L2@avg"] == pytest.approx(np.mean(expect))
+        # the UNIVERSE nuScenes metric reports no mean over the horizons
+        assert s["reported"].get("L2@avg") == (None if preset == "universe_nuscenes_legacy"
+                                               else pytest.approx(np.mean(expect)))
 
 
 def test_truncated_future():
@@ -158,11 +161,12 @@ def test_single_step_collision(preset, expected):
 
 @pytest.mark.parametrize("category, counted_by", [
     # ST-P3, VAD and UNIVERSE (B2D) draw vehicle.* and human.*; UniAD and BEV-Planner vehicles only; vatools adds
-    # barriers/cones
-    ("human.pedestrian.adult", {"stp3_legacy", "vad_legacy", "universe_b2d_legacy", "vatools"}),
-    ("movable_object.barrier", {"vatools"}),
+    # barriers/cones; UNIVERSE's nuScenes metric draws every annotated category
+    ("human.pedestrian.adult", {"stp3_legacy", "vad_legacy", "universe_b2d_legacy", "vatools",
+                                "universe_nuscenes_legacy"}),
+    ("movable_object.barrier", {"vatools", "universe_nuscenes_legacy"}),
     ("vehicle.bicycle", set(PRESETS)),
-    ("static_object.bicycle_rack", set()),
+    ("static_object.bicycle_rack", {"universe_nuscenes_legacy"}),
 ])
 def test_occupancy_classes(category, counted_by):
     pred, gt, agents = single_step_case(category)
@@ -211,8 +215,8 @@ def test_vad_point_probe_bug_only_behind_the_flag():
     s = run(buggy, pred, gt, agents)
     assert [s[f"point_collision_avg_to_{t}s"] for t in (1, 2, 3)] == pytest.approx([1.0, 1.0, 4 / 6])
     assert s["collision_avg_to_3s"] == 0.0
-    for preset in PRESETS:
-        assert run(preset, pred, gt, agents, pred_yaw=np.zeros((1, T)))["point_collision_avg_to_3s"] == 0.0
+    for preset in PRESETS:   # (UNIVERSE's nuScenes metric has no point probe)
+        assert run(preset, pred, gt, agents, pred_yaw=np.zeros((1, T))).get("point_collision_avg_to_3s", 0.0) == 0.0
 
 
 def test_point_probe_off_by_one_cell_quirk():

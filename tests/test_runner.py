@@ -26,7 +26,8 @@ def test_ground_truth_scores_zero(tmp_path):
     assert summary["protocols"]["planning"]["conventions"]["collision_method"] == "exact"
     # the default first, the other presets in protocols.names() order
     assert [p["name"] for p in summary["protocols"]["planning"]["also"]] == [
-        "bevplanner_legacy", "stp3_legacy", "uniad_legacy", "universe_b2d_legacy", "vad_legacy"]
+        "bevplanner_legacy", "stp3_legacy", "uniad_legacy", "universe_b2d_legacy", "universe_nuscenes_legacy",
+        "vad_legacy"]
     assert summary["dataset"]["num_samples"] == len(r.per_sample)
     assert summary["metrics"]["l2_avg_to_avg"]["n"] == summary["metrics"]["l2_avg_to_3s"]["n"] > 0
     assert summary["metrics"]["collision_any_to_avg"]["n"] == summary["metrics"]["collision_any_to_3s"]["n"]

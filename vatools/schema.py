@@ -229,6 +229,7 @@ class Sample:
     history_timestamps_us: np.ndarray | None = None
     ego_acceleration: np.ndarray | None = None
     command_privileged: bool = False
+    trajectory_timestamps_us: np.ndarray | None = None
 
     def __post_init__(self):
         if not isinstance(self.token, str) or not self.token:
@@ -300,6 +301,14 @@ class Sample:
         if self.ego_acceleration is not None:
             set_("ego_acceleration", _array(self.ego_acceleration, token=tok, name="ego_acceleration", shape=(2,)))
         set_("command_privileged", bool(self.command_privileged))
+        if self.trajectory_timestamps_us is not None:   # real times of the GT steps (None: the nominal grid)
+            ts = np.asarray(self.trajectory_timestamps_us)
+            if ts.shape != (traj.shape[0],) or ts.dtype.kind not in "iu":
+                raise SchemaError(f"expected {traj.shape[0]} integer microsecond timestamps, got {ts.dtype} "
+                                  f"{ts.shape}", token=tok, field="trajectory_timestamps_us")
+            ts = ts.astype(np.int64)
+            ts.setflags(write=False)
+            set_("trajectory_timestamps_us", ts)
 
     @property
     def horizon(self) -> int:
@@ -324,7 +333,17 @@ class Sample:
         """What the sample is scored against (:class:`Targets`): the future, never shown to a model."""
         return Targets(token=self.token, trajectory=self.trajectory, trajectory_valid=self.trajectory_valid,
                        trajectory_dt_s=self.trajectory_dt_s, future_frames=self.future_frames, agents=self.agents,
-                       drivable_area=self.drivable_area, meta=self.meta)
+                       drivable_area=self.drivable_area, meta=self.meta,
+                       trajectory_timestamps_us=self.trajectory_timestamps_us)
+
+    def trajectory_times_s(self) -> np.ndarray:
+        """Seconds after the anchor of each GT step (the nominal ``dt * k`` without real timestamps).
+
+        From real timestamps as the UNIVERSE release computes them: ``ts / 1e6 - t0 / 1e6``.
+        """
+        if self.trajectory_timestamps_us is None:
+            return self.trajectory_dt_s * np.arange(1, self.horizon + 1)
+        return self.trajectory_timestamps_us / 1e6 - self.timestamp_us / 1e6
 
     def __eq__(self, other):
         if not isinstance(other, Sample):
@@ -333,7 +352,8 @@ class Sample:
 
 
 #: the fields of a Sample that are answers, not inputs (what :class:`ModelInput` refuses to hand over)
-TARGET_FIELDS = ("trajectory", "trajectory_valid", "future_frames", "agents", "drivable_area", "meta")
+TARGET_FIELDS = ("trajectory", "trajectory_valid", "future_frames", "agents", "drivable_area", "meta",
+                 "trajectory_timestamps_us")
 
 
 @dataclass(frozen=True, eq=False)
@@ -386,6 +406,7 @@ class Targets:
     agents: AgentBoxes | None
     drivable_area: list | None
     meta: dict
+    trajectory_timestamps_us: np.ndarray | None = None
 
 
 def _frames_equal(a: tuple, b: tuple) -> bool:
@@ -422,7 +443,8 @@ def sample_differences(a: Sample, b: Sample, *, atol: float = 0.0) -> list[str]:
                  "instruction", "camera", "meta"):
         if getattr(a, name) != getattr(b, name):
             diffs.append(name)
-    for name in ("trajectory", "trajectory_valid", "ego_velocity", "history_valid", "history_poses"):
+    for name in ("trajectory", "trajectory_valid", "ego_velocity", "history_valid", "history_poses",
+                 "trajectory_timestamps_us"):
         if not close(getattr(a, name), getattr(b, name)):
             diffs.append(name)
     for name in ("history_frames", "future_frames"):

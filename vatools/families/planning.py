@@ -71,15 +71,20 @@ def prediction_problems(sample, prediction, conv: PlanningConventions) -> list[P
     return out
 
 
-def stack_predictions(samples: Sequence, predictions: Mapping, conv: PlanningConventions):
-    """Ego-frame arrays for the metrics: pred/gt ``(N, T, 3)``, validity ``(N, T)``, and whether all have yaw.
+def stack_predictions(samples: Sequence, predictions: Mapping, conv: PlanningConventions, gt_steps: int = 0):
+    """Ego-frame arrays for the metrics: pred, gt, validity, GT times, and whether all predictions have yaw.
 
-    A (x, y)-only prediction has NaN yaw; the flag is False when any prediction is one.
+    pred is ``(N, T, 3)``; gt ``(N, S, 3)``, validity and times ``(N, S)`` with ``S = max(T, gt_steps)``: GT
+    steps past the protocol's (a timestamp protocol's lookahead) are included where a sample has them and
+    invalid where it does not. A (x, y)-only prediction has NaN yaw; the flag is False when any prediction is
+    one.
     """
     horizon = conv.num_steps
+    S = max(horizon, gt_steps)
     pred = np.zeros((len(samples), horizon, 3))
-    gt = np.zeros((len(samples), horizon, 3))
-    valid = np.zeros((len(samples), horizon), bool)
+    gt = np.zeros((len(samples), S, 3))
+    valid = np.zeros((len(samples), S), bool)
+    times = np.broadcast_to(conv.dt_s * np.arange(1, S + 1), (len(samples), S)).copy()
     with_yaw = True
     for i, s in enumerate(samples):
         p = predictions[s.token]
@@ -93,9 +98,11 @@ def stack_predictions(samples: Sequence, predictions: Mapping, conv: PlanningCon
         if traj.shape[1] == 2:
             pred[i, :, 2] = np.nan
             with_yaw = False
-        gt[i] = s.trajectory[:horizon]
-        valid[i] = s.trajectory_valid[:horizon]
-    return pred, gt, valid, with_yaw
+        m = min(S, s.horizon)
+        gt[i, :m] = s.trajectory[:m]
+        valid[i, :m] = s.trajectory_valid[:m]
+        times[i, :m] = s.trajectory_times_s()[:m]
+    return pred, gt, valid, times, with_yaw
 
 
 def agents_arrays(samples: Sequence, horizon: int) -> dict:
@@ -155,12 +162,14 @@ class PlanningFamily(MetricFamily):
     def shard(self, context: ScoringContext, samples: Sequence, predictions: Mapping) -> dict:
         """Every preset's accumulator state and the per-token rows of ``samples``."""
         longest = max(self.conventions, key=lambda c: c.num_steps)   # arrays long enough for every preset
-        pred, gt, valid, with_yaw = stack_predictions(samples, predictions, longest)
+        gt_steps = max(c.num_steps + c.gt_lookahead_steps for c in self.conventions)
+        pred, gt, valid, times, with_yaw = stack_predictions(samples, predictions, longest, gt_steps)
         agents = agents_arrays(samples, longest.num_steps)
         accs = [OpenLoopAccumulator(c) for c in self.conventions]
         # (x, y)-only predictions: headings from the waypoints, as the conventions derive them
         per = update_accumulators(accs, pred[..., :2], gt[..., :2], valid, agents,
-                                  pred_yaw=pred[..., 2] if with_yaw else None, gt_yaw=gt[..., 2])[0]
+                                  pred_yaw=pred[..., 2] if with_yaw else None, gt_yaw=gt[..., 2],
+                                  gt_times_s=times)[0]
         states = [acc.state_dict() for acc in accs]
         conv, rows = self.conventions[0], {}
         T = conv.num_steps   # the rows show the headline preset
