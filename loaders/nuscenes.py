@@ -10,11 +10,14 @@ Conventions (as UniAD/VAD, but in the ego frame rather than the LiDAR frame):
 * Anchors are keyframes (``sample`` rows) of the selected scenes, in chain order.
 * The ego pose of a keyframe is the ``ego_pose`` of its LIDAR_TOP keyframe ``sample_data`` (CAM_FRONT's when a
   release has no LIDAR_TOP); the nuScenes ego frame is the rear-axle frame, x forward, y left, z up.
+* ``reference="lidar"`` moves every pose to the LIDAR_TOP origin (ego axes kept): the point whose path the
+  planning repositories' GT follows.
 * **Yaw-only flat frame**: poses are (x, y, yaw) with yaw = ``atan2(2(wz + xy), 1 - 2(y² + z²))`` (the devkit's
   ``quaternion_yaw``); roll and pitch are dropped. Trajectory, history poses and agent boxes are expressed in
   the flat ego frame of the anchor.
 * The GT trajectory is the next ``horizon`` keyframes; steps past the scene end, or after a keyframe gap (a
   timestamp off the 0.5 s grid by more than ``gap_tolerance_s``), are invalid and repeat the last valid pose.
+  ``trajectory_timestamps_us`` keeps the keyframes' real times (timestamp-based protocols read them).
 * Ego velocity: centred difference of the neighbouring keyframes' positions divided by their timestamp
   difference (one-sided at scene ends), rotated into the anchor's flat ego frame.
 * Agents: every annotation of the anchor and future keyframes, box centre and yaw in the anchor frame, size
@@ -52,6 +55,7 @@ REQUIRED = ("calibrated_sensor", "category", "ego_pose", "instance", "sample", "
             "scene", "sensor")
 CAMERA = "CAM_FRONT"
 POSE_CHANNELS = ("LIDAR_TOP", CAMERA)
+REFERENCES = ("rear_axle", "lidar")
 KEYFRAME_DT_S = 0.5
 #: Lyft L5's class names (same schema, other names) -> nuScenes categories; nuScenes names pass unchanged
 LYFT_CATEGORIES = {"car": "vehicle.car", "truck": "vehicle.truck", "bus": "vehicle.bus.rigid",
@@ -103,6 +107,11 @@ class NuScenesLoader(SampleIndex):
         on_error: ``"raise"`` or ``"skip"`` for missing image files.
         verify: ``"exists"`` (check every frame file when a sample is loaded) or ``"none"``.
         gap_tolerance_s: how far a keyframe may sit off the 0.5 s grid before it counts as a gap.
+        pose_channel: the keyframe ``sample_data`` whose ``ego_pose`` is the ego pose; None = LIDAR_TOP, else
+            CAM_FRONT. ``"CAM_FRONT"`` reproduces the UNIVERSE release's nuScenes metric, which anchors there.
+        reference: the point whose path is the trajectory and the origin of every box: ``"rear_axle"`` (the
+            nuScenes ego frame) or ``"lidar"`` (the LIDAR_TOP origin, in ego axes: the GT of UniAD's, VAD's and
+            SparseDrive's planning, whose converters take the LiDAR sensor's global pose).
     """
 
     name = "nuscenes"
@@ -110,7 +119,7 @@ class NuScenesLoader(SampleIndex):
 
     def __init__(self, root, version: str = "v1.0-mini", split=None, history: int = 4, horizon: int = 8,
                  command: str | None = None, on_error: str = "raise", verify: str = "exists",
-                 gap_tolerance_s: float = 0.15):
+                 gap_tolerance_s: float = 0.15, pose_channel: str | None = None, reference: str = "rear_axle"):
         if on_error not in ON_ERROR:
             raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
         if verify not in ("exists", "none"):
@@ -122,6 +131,12 @@ class NuScenesLoader(SampleIndex):
         self.on_error, self.verify, self.command_mode = on_error, verify, command
         self.history, self.horizon, self.gap_tolerance_s = int(history), int(horizon), float(gap_tolerance_s)
         self.split = split
+        if pose_channel is not None and pose_channel not in POSE_CHANNELS:
+            raise ConfigError(f"pose_channel must be None or one of {POSE_CHANNELS}, got {pose_channel!r}")
+        self.pose_channels = POSE_CHANNELS if pose_channel is None else (pose_channel,)
+        if reference not in REFERENCES:
+            raise ConfigError(f"reference must be one of {REFERENCES}, got {reference!r}")
+        self.reference = reference
         self.tables = self._read_tables()
         if isinstance(split, str):
             if split not in SPLITS:
@@ -224,14 +239,14 @@ class NuScenesLoader(SampleIndex):
     # ------------------------------------------------------------------------------------ per sample
     def _pose_record(self, sample_token: str) -> dict:
         data = self._keyframe_data.get(sample_token, {})
-        for channel in POSE_CHANNELS:
+        for channel in self.pose_channels:
             if channel in data:
                 pose = self.tables["ego_pose"].get(data[channel].get("ego_pose_token"))
                 if pose is None:
                     raise DatasetError("the keyframe's ego_pose record is missing", token=sample_token,
                                        field="ego_pose_token", path=str(self.root / self.version / "ego_pose.json"))
                 return pose
-        raise DatasetError(f"no keyframe sample_data of {POSE_CHANNELS} for the ego pose", token=sample_token,
+        raise DatasetError(f"no keyframe sample_data of {self.pose_channels} for the ego pose", token=sample_token,
                            field="sample_data")
 
     @cached_property
@@ -248,7 +263,12 @@ class NuScenesLoader(SampleIndex):
         if not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
             raise DatasetError(f"sample timestamp {stamp!r} is not a number", token=tok, field="sample.timestamp",
                                path=str(self.root / self.version / "sample.json"))
-        return np.array([t[0], t[1], float(yaw_zyx(q))]), int(round(stamp))
+        pose = np.array([t[0], t[1], float(yaw_zyx(q))])
+        if self.reference == "lidar":            # the LiDAR origin: the ego pose moved by the mount translation
+            mount = self._lidar_mount(tok)[:2]
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            pose[:2] += [c * mount[0] - s * mount[1], s * mount[0] + c * mount[1]]
+        return pose, int(round(stamp))
 
     def _camera(self, token: str) -> tuple[Camera, dict]:
         sd = self._keyframe_data.get(token, {}).get(CAMERA)
@@ -280,6 +300,9 @@ class NuScenesLoader(SampleIndex):
         gap = len(fut) > 0 and not grid.all()
         n_valid = int(valid.sum())
         traj = np.zeros((self.horizon, 3))
+        # real keyframe times; steps past the scene end continue the 0.5 s grid (they are invalid)
+        fut_ts = np.array([poses[f][1] for f in fut] + [t0 + round(1e6 * KEYFRAME_DT_S * (k + 1))
+                                                        for k in range(len(fut), self.horizon)], np.int64)
         if n_valid:
             traj[:n_valid] = global_to_ego_poses(np.stack([poses[f][0] for f in fut[:n_valid]]), ego)
             traj[n_valid:] = traj[n_valid - 1]
@@ -304,6 +327,7 @@ class NuScenesLoader(SampleIndex):
             frames.append(path)
         scene = self.tables["scene"].get(scene_token, {})
         meta = {"scene_description": scene.get("description", ""), "pose_channel": self._pose_channel(token),
+                "reference": self.reference,
                 "yaw_formula": "zyx (devkit quaternion_yaw)", "frame": "flat (yaw-only) ego frame",
                 "timestamp_gap": bool(gap or not h_grid.all())}
         command = None
@@ -316,11 +340,35 @@ class NuScenesLoader(SampleIndex):
             history_frames=tuple(frames[:self.history]), history_valid=hist_valid,
             future_frames=tuple(frames[self.history:]), frame_dt_s=KEYFRAME_DT_S, history_poses=history_poses,
             command=command, agents=self._agents([token] + fut, valid, ego, token), camera=camera, meta=meta,
-            history_timestamps_us=hist_ts, command_privileged=self.command_mode == "gt_future")
+            history_timestamps_us=hist_ts, command_privileged=self.command_mode == "gt_future",
+            trajectory_timestamps_us=fut_ts)
+
+    def _lidar_calibration(self, token: str) -> dict:
+        sd = self._keyframe_data.get(token, {}).get("LIDAR_TOP")
+        if sd is None:
+            raise DatasetError("the sample has no LIDAR_TOP keyframe", token=token, field="sample_data")
+        cs = self.tables["calibrated_sensor"].get(sd["calibrated_sensor_token"])
+        if cs is None:
+            raise DatasetError("LIDAR_TOP calibration missing", token=token, field="calibrated_sensor")
+        return cs
+
+    def _lidar_mount(self, token: str) -> np.ndarray:
+        path = self.root / self.version / "calibrated_sensor.json"
+        return numbers(self._lidar_calibration(token), "translation", 3, token=token, path=path,
+                       table="calibrated_sensor")
+
+    def lidar_to_ego_yaw(self, token: str) -> float:
+        """Yaw (rad) of the keyframe's LIDAR_TOP in the ego frame (``calibrated_sensor.rotation``).
+
+        The rotation from the LiDAR frame, which UniAD's planning outputs use, into vatools' ego axes.
+        """
+        path = self.root / self.version / "calibrated_sensor.json"
+        return float(yaw_zyx(quaternion(self._lidar_calibration(token), "rotation", token=token, path=path,
+                                        table="calibrated_sensor")))
 
     def _pose_channel(self, token: str) -> str:
         data = self._keyframe_data.get(token, {})
-        return next(c for c in POSE_CHANNELS if c in data)
+        return next(c for c in self.pose_channels if c in data)
 
     def _velocity(self, chain, i, ego) -> np.ndarray:
         poses = self._flat_poses

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import SHARED_REAL
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 from vatools.frames import global_to_ego_poses, rotate_points
 from vatools.loaders.bench2drive import Bench2DriveLoader
 from vatools.loaders.common import yaw_pyquaternion, yaw_zyx
@@ -87,6 +87,40 @@ def test_nuscenes_round_trip(worlds, reference, nuscenes_root):
         assert s.command is None and all(os.path.isfile(f) for f in s.history_frames + s.future_frames)
         checked += 1
     assert checked == 2 * 12 and boxes > 100
+
+
+def test_nuscenes_keyframe_times_and_pose_channel(nuscenes_root):
+    tables = {n: json.loads((nuscenes_root / "v1.0-mini" / f"{n}.json").read_text()) for n in ("sample",)}
+    stamp = {r["token"]: r["timestamp"] for r in tables["sample"]}
+    nxt = {r["token"]: r["next"] for r in tables["sample"]}
+    loader = NuScenesLoader(nuscenes_root, version="v1.0-mini")
+    s = loader.get(loader.tokens()[3])
+    chain, tok = [], s.token
+    for _ in range(s.horizon):
+        tok = nxt[tok]
+        chain.append(tok)
+    # the real keyframe times, seconds after the anchor as the UNIVERSE release computes them
+    assert s.trajectory_timestamps_us.tolist() == [stamp[t] for t in chain]
+    np.testing.assert_array_equal(s.trajectory_times_s(), [stamp[t] / 1e6 - stamp[s.token] / 1e6 for t in chain])
+    cam = NuScenesLoader(nuscenes_root, version="v1.0-mini", pose_channel="CAM_FRONT").get(s.token)
+    assert cam.meta["pose_channel"] == "CAM_FRONT" and s.meta["pose_channel"] == "LIDAR_TOP"
+    with pytest.raises(ConfigError, match="pose_channel"):
+        NuScenesLoader(nuscenes_root, version="v1.0-mini", pose_channel="RADAR")
+    # reference="lidar": every pose moves to the LiDAR origin, ego axes kept. With the mount m in the ego frame
+    # and future step k at (p_k, yaw_k) in the anchor frame, the LiDAR origin is at p_k + R(yaw_k) m, seen from
+    # the anchor's LiDAR origin at m: (p_k + R(yaw_k) m - m), yaw unchanged
+    lidar = NuScenesLoader(nuscenes_root, version="v1.0-mini", reference="lidar").get(s.token)
+    cs = {r["token"]: r for r in json.loads((nuscenes_root / "v1.0-mini" / "calibrated_sensor.json").read_text())}
+    sd = next(r for r in json.loads((nuscenes_root / "v1.0-mini" / "sample_data.json").read_text())
+              if r["sample_token"] == s.token and r["is_key_frame"] and "LIDAR" in r["filename"])
+    m = np.array(cs[sd["calibrated_sensor_token"]]["translation"][:2])
+    assert np.hypot(*m) > 0.1                                     # the export mounts the LiDAR off the rear axle
+    yaw = s.trajectory[:, 2]
+    lever = np.stack([np.cos(yaw) * m[0] - np.sin(yaw) * m[1], np.sin(yaw) * m[0] + np.cos(yaw) * m[1]], -1)
+    v = s.trajectory_valid
+    np.testing.assert_allclose(lidar.trajectory[v, :2], s.trajectory[v, :2] + lever[v] - m, atol=1e-9)
+    np.testing.assert_allclose(lidar.trajectory[v, 2], s.trajectory[v, 2], atol=1e-12)
+    assert lidar.meta["reference"] == "lidar"
 
 
 def test_nuscenes_track_ids_are_instance_tokens(nuscenes_root, worlds):

@@ -217,3 +217,90 @@ def test_vad_results_are_read_in_the_info_files_timestamp_order(tmp_path, capsys
         read_vad_results(results, path)
     assert main(["score", str(results), "--format", "vad", "--dataset", "synthetic"]) == 2
     assert "--dataset nuscenes_infos --root INFO_FILE" in capsys.readouterr().err
+
+
+def _sparsedrive_results(infos, plans):
+    """SparseDrive's results.pkl: ``[{"img_bbox": {...}}]`` as ``HierarchicalPlanningDecoder.decode`` fills it
+    (per-command, per-mode cumulated plans; the GT-command, best-mode one as ``final_planning``)."""
+    import torch
+
+    order = sorted(range(len(infos)), key=lambda i: infos[i]["timestamp"])
+    out = []
+    for i in order:
+        final = torch.as_tensor(plans[i], dtype=torch.float32)
+        out.append({"img_bbox": {"boxes_3d": torch.zeros(2, 10), "scores_3d": torch.rand(2),
+                                 "planning_score": torch.rand(3, 6), "planning": final.expand(3, 6, 6, 2).clone(),
+                                 "final_planning": final, "ego_period": torch.zeros(1),
+                                 "ego_anchor_queue": torch.zeros(1, 4, 11)}})
+    return pickle.dumps(out, protocol=2)
+
+
+def test_sparsedrive_and_genad_results_are_read_in_info_order(tmp_path):
+    from vatools.loaders.planning_results import read_results
+
+    # SparseDrive: final_planning is already cumulated (LiDAR frame, +y forward): 2 m per step for "b"
+    infos = [vad_info("b"), vad_info("a")]
+    infos[0]["timestamp"] += 500_000
+    path = write(tmp_path, infos)
+    plans = np.zeros((2, 6, 2))
+    plans[0, :, 1] = 2.0 * np.arange(1, 7)
+    plans[1, :, 1] = 5.0 * np.arange(1, 7)
+    results = tmp_path / "sparsedrive.pkl"
+    results.write_bytes(_sparsedrive_results(infos, plans))
+    poses = read_results(results, "sparsedrive", infos_path=path)
+    np.testing.assert_allclose(poses["b"][:, 0], 2.0 * np.arange(1, 7), atol=1e-5)   # LiDAR +y = ego +x
+    np.testing.assert_allclose(poses["a"][:, :2], [[5.0 * k, 0.0] for k in range(1, 7)], atol=1e-5)
+    # GenAD keeps VAD's layout (per-step offsets per command, the GT command's row cumulated)
+    offsets = np.zeros((2, 3, 6, 2))
+    offsets[:, 2, :, 1] = [[2.0], [5.0]]
+    genad = tmp_path / "genad.pkl"
+    genad.write_bytes(_vad_results(infos, offsets))
+    for token, p in read_results(genad, "genad", infos_path=path).items():
+        np.testing.assert_allclose(p, poses[token], atol=1e-5)
+    results.write_bytes(pickle.dumps([{"img_bbox": {"planning": np.zeros((3, 6, 6, 2))}}] * 2))
+    with pytest.raises(DatasetError, match="entry 0 has no img_bbox.final_planning"):
+        read_results(results, "sparsedrive", infos_path=path)
+
+
+def _uniad_results(entries):
+    """UniAD's results.pkl: ``custom_multi_gpu_test``'s ``{"bbox_results": [...], ...}``; each entry keeps
+    ``token`` and ``planning_traj`` = the planning head's cumulated ``sdc_traj`` (1, 6, 2), LiDAR frame."""
+    import torch
+
+    out = [{"token": token, "planning_traj": torch.as_tensor(plan[None], dtype=torch.float32),
+            "planning_traj_gt": [torch.zeros(1, 1, 6, 3)], "command": torch.tensor([2]),
+            "scores_3d": torch.rand(3), "track_ids": torch.arange(3)} for token, plan in entries]
+    return pickle.dumps({"bbox_results": out, "planning_results_computed": {"L2": torch.zeros(6)}}, protocol=2)
+
+
+def test_uniad_results_score_against_the_nuscenes_tables(tmp_path, capsys):
+    import json
+
+    from vatools.cli import main
+    from vatools.frames import rotate_points
+    from vatools.loaders.nuscenes import NuScenesLoader
+    from vatools.synthetic.export import write_nuscenes
+    from vatools.synthetic.samples import default_camera
+    from vatools.synthetic.world import make_scene
+
+    root = write_nuscenes([make_scene(0, 6)], tmp_path / "nus", camera=default_camera(160, 96), names=["scene-0061"])
+    loader = NuScenesLoader(root, reference="lidar")        # UniAD's GT: the LiDAR origin's path
+    tokens = [t for t in loader.tokens() if loader.get(t).trajectory_valid.all()][:4]
+    # UniAD plans the GT exactly, in the LiDAR frame: the GT (ego axes) rotated by minus the LiDAR-to-ego yaw
+    entries = [(t, rotate_points(loader.get(t).trajectory[:6, :2], -loader.lidar_to_ego_yaw(t))) for t in tokens]
+    results = tmp_path / "uniad.pkl"
+    results.write_bytes(_uniad_results(entries))
+    assert main(["score", str(results), "--format", "uniad", "--dataset", "nuscenes", "--root", str(root),
+                 "--allow-missing", "--planning", "uniad_legacy", "--out", str(tmp_path / "run")]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["metrics"]["L2@3s"]["value"] == pytest.approx(0.0, abs=1e-5)
+    assert summary["metrics"]["L2@3s"]["n"] == len(tokens)
+    # a token the dataset does not have is named
+    results.write_bytes(_uniad_results(entries + [("f" * 32, entries[0][1])]))
+    assert main(["score", str(results), "--format", "uniad", "--dataset", "nuscenes", "--root", str(root),
+                 "--allow-missing", "--out", str(tmp_path / "run2")]) == 2
+    assert "f" * 32 in capsys.readouterr().err
+    results.write_bytes(pickle.dumps([{"token": "x"}]))
+    assert main(["score", str(results), "--format", "uniad", "--dataset", "nuscenes", "--root", str(root),
+                 "--out", str(tmp_path / "run3")]) == 2
+    assert "bbox_results" in capsys.readouterr().err
