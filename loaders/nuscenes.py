@@ -263,12 +263,12 @@ class NuScenesLoader(SampleIndex):
         if not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
             raise DatasetError(f"sample timestamp {stamp!r} is not a number", token=tok, field="sample.timestamp",
                                path=str(self.root / self.version / "sample.json"))
-        pose = np.array([t[0], t[1], float(yaw_zyx(q))])
+        flat = np.array([t[0], t[1], float(yaw_zyx(q))])
         if self.reference == "lidar":            # the LiDAR origin: the ego pose moved by the mount translation
             mount = self._lidar_mount(tok)[:2]
-            c, s = math.cos(pose[2]), math.sin(pose[2])
-            pose[:2] += [c * mount[0] - s * mount[1], s * mount[0] + c * mount[1]]
-        return pose, int(round(stamp))
+            c, s = math.cos(flat[2]), math.sin(flat[2])
+            flat[:2] += [c * mount[0] - s * mount[1], s * mount[0] + c * mount[1]]
+        return flat, int(round(stamp))
 
     def _camera(self, token: str) -> tuple[Camera, dict]:
         sd = self._keyframe_data.get(token, {}).get(CAMERA)
