@@ -273,3 +273,21 @@ def test_ego_yaw_resets_below_one_metre_steps():
     agents_ = _car_at(3.8, 0.8, steps=[1], size=(1.0, 1.0))
     r = open_loop_metrics(pred[None], gt[None], None, agents_, conventions=turned, gt_times_s=times[None])
     assert r.summary["collision_avg_to_1s"] == 0.0
+
+
+def test_aggregation_is_the_mean_over_the_tokens_that_count():
+    # the release averages per-token percentages with pandas (NaN skipped). Three tokens, 2 s window = steps
+    # 1..4: token 0 hits a 1 m box at step 3 (1/4), token 1 nothing (0), token 2's GT ends after 1.5 s so it
+    # cannot be read at 2 s and is left out: Col@2s = mean(25 %, 0 %) = 12.5 %, stored as the fraction 0.125
+    times = np.tile(0.5 * np.arange(1, S + 1), (3, 1))
+    gt = np.stack([6.0 * times, np.full((3, S), -20.0)], -1)
+    pred = np.stack([np.tile(3.0 * np.arange(1, T + 1), (3, 1)), np.zeros((3, T))], -1)
+    valid = np.ones((3, S), bool)
+    valid[2, 3:] = False
+    car = _car_at(11.0, 0.5, "vehicle.car", steps=[3], size=(1.0, 1.0))
+    agents_ = {k: np.concatenate([v, np.zeros_like(v), v], 0) for k, v in car.items()}
+    agents_["valid"][1] = False
+    agents_["category"] = np.array([["vehicle.car"]] * 3, object)
+    s = open_loop_metrics(pred, gt, valid, agents_, conventions=PRESET, gt_times_s=times).summary
+    assert s["n"]["collision_avg_to_2s"] == 2 and s["reported"]["Col@2s"] == pytest.approx(0.125)
+    assert s["n"]["collision_avg_to_1s"] == 3
