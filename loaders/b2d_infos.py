@@ -15,8 +15,12 @@ GT, as ``B2D_vad_dataset.get_ego_trajs`` / ``get_box_attr_labels`` compute it (`
 * The trajectory is the LiDAR origin's path, ``(world2lidar_now @ inv(world2lidar_k))[:2, 3]``, rotated into
   vatools' axes by the LiDAR-to-ego yaw of ``lidar2ego``; headings are the relative yaws of those matrices.
 * Agents: the boxes of the anchor frame with ``num_points != 0`` (``get_ann_info``'s filter), followed
-  through the future frames by ``gt_ids``: a box at step k is the current box moved by its ``npc2world``
-  track (current frame = step 0) and turned by its yaw change; missing ids are invalid at that step.
+  through the future frames by ``gt_ids``, their positions in the anchor's frame. ``tracks="attr_labels"``
+  (default) builds them as the repository's ``attr_labels`` do and the UNIVERSE release's
+  ``b2d_planning_metrics.py`` reads them: the current box plus the cumulated per-step offsets of its
+  ``npc2world`` track, where a step the id is missing from has track (0, 0) and a zeroed offset, so the
+  offset after a gap is the absolute position and the box reappears displaced (a *phantom*;
+  ``meta["phantom_steps"]`` counts them). ``tracks="ids"`` places every step at the track itself.
   Categories from the CARLA type id: ``walker.*`` pedestrians, the three bicycle models bicycles,
   motorbikes, trucks/buses/vans by model, other ``vehicle.*`` and parked-car meshes cars,
   ``static.prop.*`` cones and warnings traffic cones; traffic signs and lights (``traffic.*``) are not
@@ -41,6 +45,7 @@ from .base import ON_ERROR, SampleIndex
 from .bench2drive import ROAD_OPTION
 from .mmdet3d_info import read_infos
 
+TRACKS = ("attr_labels", "ids")
 KEYS = ("folder", "frame_idx", "sensors", "gt_ids", "gt_boxes", "gt_names", "npc2world")
 _BICYCLES = ("vehicle.bh.crossbike", "vehicle.diamondback.century", "vehicle.gazelle.omafiets")
 _MOTORBIKES = ("vehicle.harley-davidson", "vehicle.kawasaki", "vehicle.vespa", "vehicle.yamaha")
@@ -93,14 +98,19 @@ class B2DInfoLoader(SampleIndex):
             repository's test loop).
         data_root: the Bench2Drive data root; when given, each sample lists its CAM_FRONT history frames.
         history: history frames with ``data_root`` (including the anchor's), ``sample_interval`` apart.
+        tracks: ``"attr_labels"`` (the repository's agent futures, phantoms included) or ``"ids"``.
     """
 
     name = "b2d_infos"
 
     def __init__(self, root, split: str | None = None, sample_interval: int = 5, future_frames: int = 6,
-                 anchor_stride: int = 1, data_root=None, history: int = 4, on_error: str = "raise"):
+                 anchor_stride: int = 1, data_root=None, history: int = 4, tracks: str = "attr_labels",
+                 on_error: str = "raise"):
         if on_error not in ON_ERROR:
             raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+        if tracks not in TRACKS:
+            raise ConfigError(f"tracks must be one of {TRACKS}, got {tracks!r}")
+        self.tracks = tracks
         self.on_error = on_error
         self.interval, self.horizon, self.stride = int(sample_interval), int(future_frames), int(anchor_stride)
         self.history = int(history)
@@ -162,7 +172,7 @@ class B2DInfoLoader(SampleIndex):
         n = int(valid.sum())
         if 0 < n < T:
             traj[n:] = traj[n - 1]
-        agents, signs = self._agents(info, futures, w2l, theta, path, token)
+        agents, signs, phantoms = self._agents(info, futures, w2l, theta, path, token)
         cmd = info.get("command_near")
         command = ROAD_OPTION.get(int(cmd) if cmd is not None else -1, "straight")
         vel = np.asarray(info.get("ego_vel", np.zeros(3)), np.float64).reshape(-1)
@@ -174,7 +184,8 @@ class B2DInfoLoader(SampleIndex):
                       history_frames=frames, history_valid=hist_valid, frame_dt_s=self.interval / 10,
                       command=command, agents=agents,
                       meta={"frame": "lidar origin, ego axes", "info_file": path, "lidar2ego_yaw": theta,
-                            "frame_gap": bool(gap), "signs_left_out": signs, "town": info.get("town_name")})
+                            "frame_gap": bool(gap), "signs_left_out": signs, "phantom_steps": phantoms,
+                            "town": info.get("town_name")})
 
     def _history(self, i: int, token: str) -> tuple[tuple, np.ndarray | None]:
         if self.data_root is None:
@@ -192,7 +203,7 @@ class B2DInfoLoader(SampleIndex):
         return tuple(frames), np.array(valid)
 
     def _agents(self, info: dict, futures: list, w2l: np.ndarray, theta: float, path: str,
-                token: str) -> tuple[AgentBoxes, int]:
+                token: str) -> tuple[AgentBoxes, int, int]:
         boxes = np.asarray(info["gt_boxes"], np.float64).reshape(len(info["gt_ids"]), -1)
         ids = [int(v) for v in np.asarray(info["gt_ids"]).reshape(-1)]
         names = [str(v) for v in np.asarray(info["gt_names"]).reshape(-1)]
@@ -212,6 +223,8 @@ class B2DInfoLoader(SampleIndex):
         yaw0 = np.array([_yaw(w2l @ n2w[j]) for j in keep])
         now_yaw = -boxes[keep, 6] - np.pi / 2 if A else np.zeros(0)        # SECOND yaw -> LiDAR-frame heading
         centres[0], yaws[0], valid[0] = boxes[keep, :2] if A else np.zeros((0, 2)), now_yaw, True
+        track = np.zeros((steps, A, 2))                    # the repository's future_track: (0, 0) where missing
+        track[0] = track0
         for k, adj in enumerate(futures, start=1):
             where = {int(v): m for m, v in enumerate(np.asarray(adj["gt_ids"]).reshape(-1))}
             adj_n2w = np.asarray(adj["npc2world"], np.float64).reshape(-1, 4, 4)
@@ -220,11 +233,19 @@ class B2DInfoLoader(SampleIndex):
                 if m is None:
                     continue
                 rel = w2l @ adj_n2w[m]
-                centres[k, a] = boxes[j, :2] + rel[:2, 3] - track0[a]
+                track[k, a] = rel[:2, 3]
                 yaws[k, a] = now_yaw[a] + math.remainder(_yaw(rel) - yaw0[a], 2 * math.pi)
                 valid[k, a] = True
+        if self.tracks == "ids":
+            centres[1:] = centres[:1] + track[1:] - track0[None]
+        else:                                              # cumsum of offsets zeroed where the step is missing
+            offsets = np.diff(track, axis=0)
+            offsets[~valid[1:]] = 0.0
+            centres[1:] = centres[:1] + np.cumsum(offsets, axis=0)
+        gaps = np.cumsum(~valid, axis=0) > 0              # a step after a missing one
+        phantoms = int((valid & gaps).sum()) if self.tracks == "attr_labels" else 0
         size = np.broadcast_to(np.stack([boxes[keep, 4], boxes[keep, 3]], -1) if A else np.zeros((0, 2)),
                                (steps, A, 2))
         return AgentBoxes(centers=rotate_points(centres, theta), size=np.array(size), yaw=yaws + theta, valid=valid,
                           category=np.array([cats[j] for j in keep], dtype=object),
-                          track_id=np.array([str(ids[j]) for j in keep], dtype=object), token=token), signs
+                          track_id=np.array([str(ids[j]) for j in keep], dtype=object), token=token), signs, phantoms

@@ -21,7 +21,12 @@ into every result. Presets (JSON files in ``protocols/planning/``):
   deltas (reset to 0 below 1 m steps), any-collision-up-to-t.
 - ``universe_b2d_legacy``: the UNIVERSE release's Bench2Drive metric (``b2d_planning_metrics.py``) — VAD's
   0.5 m raster rows filled with PIL (a 40-cell footprint), vehicles and pedestrians seen now, GT masking,
-  float32 L2, averages up to t over the steps a sample has (``clip_horizon``).
+  float32 L2, averages up to t over the steps a sample has (``clip_horizon``). Its quirks: ego footprint
+  cells off the grid are clamped to the border (a waypoint beyond ±50 m still probes the edge cells); agent
+  futures come from Bench2DriveZoo's ``attr_labels``, whose offset after a track gap is an absolute position,
+  so a box reappears displaced after a gap (``B2DInfoLoader(tracks="attr_labels")``, the loader's default,
+  reproduces it; ``tracks="ids"`` does not); a NaN L2 is counted as 0 (``np.nan_to_num``), where vatools
+  refuses non-finite predictions instead.
 - ``universe_nuscenes_legacy``: the UNIVERSE release's nuScenes metric (``infer_nuscenes.py``), on real GT
   timestamps (:mod:`~vatools.metrics.planning_timed`): L2 between prediction and GT both interpolated at the
   horizon (the VAD-style mean over the GT steps up to it as ``l2_avg_to``), a 0.1 m PIL raster at float

@@ -95,7 +95,7 @@ def test_gt_is_the_lidar_origins_path_in_ego_axes(tmp_path):
 
 
 def test_agents_follow_their_ids_and_signs_are_left_out(tmp_path):
-    loader = B2DInfoLoader(write(tmp_path, clip(car_gap={20})))
+    loader = B2DInfoLoader(write(tmp_path, clip(car_gap={20})), tracks="ids")
     s = loader.get("Turn_Town12_Route1/00010")
     a = s.agents
     # the van has num_points 0 (get_ann_info drops it), the stop sign is not an obstacle: only the car
@@ -108,6 +108,19 @@ def test_agents_follow_their_ids_and_signs_are_left_out(tmp_path):
         np.testing.assert_allclose(a.centers[k, 0], [6.5 + 1.0 * k, 0.0], atol=1e-9)
     assert a.valid[:, 0].tolist() == [True, True, False, True, True, True, True]   # frame 20 = step 2 missing
     np.testing.assert_allclose(a.yaw[:, 0][a.valid[:, 0]], 0.0, atol=1e-9)        # the car drives as the ego
+    assert s.meta["phantom_steps"] == 0
+
+
+def test_attr_label_tracks_reproduce_the_phantom_after_a_gap(tmp_path):
+    # the repository's attr_labels: track (0, 0) at the missing step 2 and its offset zeroed, so step 3's offset
+    # is the track's absolute position 9.5 m (6.5 + 3): the box reappears at 6.5 + 1 + 0 + 9.5 = 17 m, and step 4
+    # adds the true 1 m offset: 18 m. Steps before the gap are right (7.5 m at step 1).
+    s = B2DInfoLoader(write(tmp_path, clip(car_gap={20}))).get("Turn_Town12_Route1/00010")
+    x = s.agents.centers[:, 0, 0]
+    assert x[1] == pytest.approx(7.5) and x[3] == pytest.approx(17.0) and x[4] == pytest.approx(18.0)
+    assert s.meta["phantom_steps"] == 4                  # steps 3..6 come after the gap
+    whole = B2DInfoLoader(write(tmp_path, clip(), "whole")).get("Turn_Town12_Route1/00010")
+    np.testing.assert_allclose(whole.agents.centers[1:, 0, 0], 6.5 + np.arange(1, 7), atol=1e-9)
 
 
 def test_steps_follow_the_list_as_the_repository_does(tmp_path):
