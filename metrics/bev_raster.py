@@ -351,18 +351,23 @@ def to_float_pixels(xy: np.ndarray) -> np.ndarray:
     return (np.asarray(xy, np.float64) + FLOAT_PIL_SIZE * FLOAT_PIL_DX / 2) / FLOAT_PIL_DX
 
 
-def _float_fill(shape, polygons, offset) -> np.ndarray:
-    """PIL's ``polygon(fill=1, outline=1)`` of float-vertex polygons (image coordinates minus ``offset``)."""
+def _float_fill(shape, polygons, offsets) -> np.ndarray:
+    """PIL's ``polygon(fill=1, outline=1)`` of float-vertex polygons into one mode ``"1"`` image of ``shape``.
+
+    Polygon ``i`` is drawn at its image coordinates minus ``offsets[i]`` (integers: Pillow fills float
+    vertices exactly where an integer translation moves them).
+    """
     from PIL import Image, ImageDraw
 
     image = Image.new("1", (int(shape[1]), int(shape[0])), 0)
     draw = ImageDraw.Draw(image)
-    for poly in polygons:
-        draw.polygon([(float(c) - offset[0], float(r) - offset[1]) for c, r in poly], fill=1, outline=1)
+    for poly, (ox, oy) in zip(polygons, offsets, strict=True):
+        draw.polygon([(float(c) - ox, float(r) - oy) for c, r in poly], fill=1, outline=1)
     return np.asarray(image, dtype=np.uint8) > 0
 
 
-def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, pair_a: np.ndarray) -> np.ndarray:
+def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, pair_a: np.ndarray,
+                       max_canvas_cells: int = 1 << 22) -> np.ndarray:
     """Whether each ego polygon's PIL fill shares a pixel with the union of its agents' fills.
 
     Args:
@@ -370,15 +375,17 @@ def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, 
         agents: ``(K, 4, 2)`` agent corners, same coordinates.
         pair_n: the ego query of each candidate pair.
         pair_a: the agent of each candidate pair (which may touch that query's ego box).
+        max_canvas_cells: the largest canvas drawn at once (memory bound).
 
     Returns:
         ``(Q,)`` bools, equal to drawing each query's ego box and every candidate box into two full
         1000 x 1000 images (mode ``"1"``, ``fill=1, outline=1``) and testing the AND.
 
     Pillow fills float vertices exactly where an integer translation moves them along, but its clipping at
-    the image border changes pixels next to the border. So a query whose polygons all lie inside the image
-    (one pixel of margin) is drawn into a private tile holding every polygon whole, shifted by an integer
-    offset; the rare query with a polygon across the border is drawn into the full image.
+    the image border changes pixels next to the border. So the polygons of a query that all lie inside the
+    image (one pixel of margin) are drawn, shifted by an integer offset, into a private band of rows of two
+    shared canvases (egos, agents) that holds them whole; a query with a polygon across the border is drawn
+    into full images.
     """
     hits = np.zeros(len(ego), bool)
     if len(pair_n) == 0:
@@ -387,18 +394,38 @@ def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, 
     pair_n, pair_a = pair_n[order], pair_a[order]
     starts = np.flatnonzero(np.r_[True, pair_n[1:] != pair_n[:-1]])
     ends = np.r_[starts[1:], len(pair_n)]
+    queries = pair_n[starts]
     size = FLOAT_PIL_SIZE
-    for s, e in zip(starts, ends, strict=True):
-        q = int(pair_n[s])
-        polys = np.concatenate([ego[q:q + 1], agents[pair_a[s:e]]])
-        lo, hi = polys.reshape(-1, 2).min(0), polys.reshape(-1, 2).max(0)
-        if (lo >= 1).all() and (hi <= size - 2).all():
-            origin = np.floor(lo) - 2
-            shape = (int(np.ceil(hi[1]) - origin[1]) + 3, int(np.ceil(hi[0]) - origin[0]) + 3)
-        else:
-            origin, shape = np.zeros(2), (size, size)
-        mine = _float_fill(shape, polys[:1], origin)
-        if not mine.any():
-            continue
-        hits[q] = (mine & _float_fill(shape, polys[1:], origin)).any()
+    lo = np.minimum(ego[queries].min(1), np.minimum.reduceat(agents[pair_a].min(1), starts))
+    hi = np.maximum(ego[queries].max(1), np.maximum.reduceat(agents[pair_a].max(1), starts))
+    inside = (lo >= 1).all(1) & (hi <= size - 2).all(1)
+    for j in np.flatnonzero(~inside):                 # across the border: full images, as the anchor draws
+        q, own = int(queries[j]), agents[pair_a[starts[j]:ends[j]]]
+        zero = [(0, 0)]
+        mine = _float_fill((size, size), ego[q:q + 1], zero)
+        hits[q] = bool(mine.any() and (mine & _float_fill((size, size), own, zero * len(own))).any())
+    tiles = np.flatnonzero(inside)
+    if len(tiles) == 0:
+        return hits
+    origin = np.floor(lo[tiles]) - 2                                   # (P, 2) column, row
+    extent = (np.ceil(hi[tiles]) - origin + 3).astype(np.int64)        # (P, 2) width, height
+    width = int(extent[:, 0].max())
+    heights = extent[:, 1]
+    first = 0
+    while first < len(tiles):
+        stop = first + 1
+        rows = int(heights[first])
+        while stop < len(tiles) and (rows + heights[stop]) * width <= max_canvas_cells:
+            rows += int(heights[stop])
+            stop += 1
+        band0 = np.concatenate([[0], np.cumsum(heights[first:stop])[:-1]])
+        shift = origin[first:stop] - np.stack([np.zeros(stop - first), band0], -1)   # image -> canvas offsets
+        egos = ego[queries[tiles[first:stop]]]
+        own = [(pair_a[starts[j]:ends[j]], shift[i]) for i, j in enumerate(tiles[first:stop])]
+        others = agents[np.concatenate([a for a, _ in own])]
+        other_shift = np.concatenate([np.repeat(o[None], len(a), 0) for a, o in own])
+        both = _float_fill((rows, width), egos, shift) & _float_fill((rows, width), others, other_shift)
+        per_row = both.any(1)
+        hits[queries[tiles[first:stop]]] = np.add.reduceat(per_row, band0) > 0
+        first = stop
     return hits

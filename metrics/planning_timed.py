@@ -22,12 +22,19 @@ Frames and units: ego frame of the anchor (x forward, y left), metres, seconds, 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import bev_raster
+from .geometry import boxes_overlap
 
 #: the release's tolerance on times (``1e-6`` s)
 TIME_EPS = 1e-6
+#: boxes farther apart than this cannot share a 0.1 m pixel (four pixels: a wide safety margin)
+PRUNE_M = 4 * bev_raster.FLOAT_PIL_DX
+#: boxes overlapping by more than this on every side surely share a pixel (three pixels)
+SURE_M = 3 * bev_raster.FLOAT_PIL_DX
 
 
 def interp_rows(xp: np.ndarray, fp: np.ndarray, have: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +94,11 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
                     active: np.ndarray) -> np.ndarray:
     """``(N, T)``: whether the ego box at each scored step's point collides (rules in the module docstring).
 
-    ``agent_boxes (N, A, T+1, 5)`` with index 0 = now; step k is checked against index k + 1.
+    ``agent_boxes (N, A, T+1, 5)`` with index 0 = now; step k is checked against index k + 1. Only pairs
+    whose outcome geometry cannot decide are drawn: PIL fills no pixel farther than a pixel from its polygon,
+    so boxes more than :data:`PRUNE_M` apart share no pixel; and boxes that still overlap with
+    :data:`SURE_M` cut from every side share a point whose whole pixel lies inside both polygons, which both
+    fills hold (when the ego box lies wholly inside the image, so nothing is clipped).
     """
     N, T = scored.shape
     heading = release_headings(np.where(scored[..., None], xy, np.nan), conv.min_step_m)
@@ -96,16 +107,33 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
     steps, act = agent_boxes[:, :, 1:T + 1], active[:, :, 1:T + 1] & scored[:, None, :]
     reach = 0.5 * np.hypot(steps[..., 3], steps[..., 4]) + 0.5 * np.hypot(conv.ego_length_m, conv.ego_width_m)
     d2 = (steps[..., 0] - centre[:, None, :, 0]) ** 2 + (steps[..., 1] - centre[:, None, :, 1]) ** 2
-    n, a, t = np.nonzero(act & (d2 < (reach + 3 * bev_raster.FLOAT_PIL_DX) ** 2))
+    n, a, t = np.nonzero(act & (d2 < (reach + PRUNE_M) ** 2))
     out = np.zeros((N, T), bool)
+
+    def ego_box(margin):                         # (K, 5) ego boxes of the pairs, grown by ``margin`` per side
+        k = len(n)
+        return np.stack([centre[n, t, 0], centre[n, t, 1], heading[n, t],
+                         np.full(k, conv.ego_length_m + 2 * margin), np.full(k, conv.ego_width_m + 2 * margin)], -1)
+
+    near = boxes_overlap(ego_box(PRUNE_M), steps[n, a, t])
+    n, a, t = n[near], a[near], t[near]
+    inner = steps[n, a, t].copy()
+    inner[:, 3:5] -= 2 * SURE_M
+    half = bev_raster.FLOAT_PIL_SIZE * bev_raster.FLOAT_PIL_DX / 2 - math.hypot(conv.ego_length_m,
+                                                                               conv.ego_width_m) / 2 - SURE_M
+    inside = (np.abs(centre[n, t, 0]) < half) & (np.abs(centre[n, t, 1]) < half)
+    sure = inside & (inner[:, 3] > 0) & (inner[:, 4] > 0) & boxes_overlap(ego_box(-SURE_M), inner)
+    out[n[sure], t[sure]] = True
+    rest = ~out[n, t]
+    n, a, t = n[rest], a[rest], t[rest]
     if n.size == 0:
         return out
     queries, pair_q = np.unique(n * T + t, return_inverse=True)
     qn, qt = queries // T, queries % T
     ego = _corners(centre[qn, qt, 0], centre[qn, qt, 1], heading[qn, qt], conv.ego_length_m, conv.ego_width_m)
     box = steps[n, a, t]
-    agents = _corners(box[:, 0], box[:, 1], box[:, 2], box[:, 3], box[:, 4])
-    hits = bev_raster.float_pil_overlaps(bev_raster.to_float_pixels(ego), bev_raster.to_float_pixels(agents),
+    others = _corners(box[:, 0], box[:, 1], box[:, 2], box[:, 3], box[:, 4])
+    hits = bev_raster.float_pil_overlaps(bev_raster.to_float_pixels(ego), bev_raster.to_float_pixels(others),
                                          pair_q, np.arange(len(n)))
     out[qn[hits], qt[hits]] = True
     return out

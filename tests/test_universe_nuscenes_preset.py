@@ -291,3 +291,27 @@ def test_aggregation_is_the_mean_over_the_tokens_that_count():
     s = open_loop_metrics(pred, gt, valid, agents_, conventions=PRESET, gt_times_s=times).summary
     assert s["n"]["collision_avg_to_2s"] == 2 and s["reported"]["Col@2s"] == pytest.approx(0.125)
     assert s["n"]["collision_avg_to_1s"] == 3
+
+
+def test_geometric_prune_and_shortcut_change_nothing(monkeypatch):
+    # road-like scenes (cars in three lanes, many GT collisions): with the prune (boxes > 0.4 m apart) and the
+    # shortcut (boxes overlapping by > 0.3 m) switched off every candidate pair is drawn by PIL; same results
+    rng = np.random.default_rng(5)
+    n, A = 150, 20
+    speed = rng.uniform(0, 12, (n, 1))
+    gt = np.stack([speed * 0.5 * np.arange(1, S + 1), np.zeros((n, S))], -1)
+    pred = gt[:, :T] + rng.normal(0, 0.4, (n, T, 2)).cumsum(1)
+    lane = rng.choice([-3.5, 0.0, 3.5], (n, A))
+    x0, v = rng.uniform(-20, 50, (n, A)), rng.uniform(0, 14, (n, A))
+    xy = np.stack([x0[..., None] + v[..., None] * 0.5 * np.arange(T + 1), np.repeat(lane[..., None], T + 1, -1)], -1)
+    agents_ = {"xy": xy, "yaw": rng.normal(0, 0.1, (n, A, T + 1)), "valid": np.ones((n, A, T + 1), bool),
+               "size": np.stack([rng.uniform(0.4, 5.0, (n, A)), rng.uniform(0.4, 2.1, (n, A))], -1),
+               "category": np.full((n, A), "vehicle.car", object)}
+    times = np.tile(0.5 * np.arange(1, S + 1), (n, 1))
+    fast = planning_timed.per_sample(CONV, _checked(pred, gt, None, times, agents_), _active(agents_))
+    monkeypatch.setattr(planning_timed, "PRUNE_M", 1e3)          # every pair overlaps the grown ego box
+    monkeypatch.setattr(planning_timed, "SURE_M", 1e3)           # no shrunk box has a positive size
+    slow = planning_timed.per_sample(CONV, _checked(pred, gt, None, times, agents_), _active(agents_))
+    assert fast["box_collision"].sum() > 25 and fast["gt_box_collision"].sum() > 50
+    np.testing.assert_array_equal(fast["box_collision"], slow["box_collision"])
+    np.testing.assert_array_equal(fast["gt_box_collision"], slow["gt_box_collision"])
