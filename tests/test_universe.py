@@ -216,3 +216,45 @@ def test_shipped_ablation_checkpoint_and_labels():
         "UNIVERSE (w.o. mask, Two-DiT)"
     with pytest.raises(FileNotFoundError):
         UniverseModel(checkpoint="no-such-file.safetensors")
+
+
+@pytest.mark.parametrize("dtype", ["fp32", "bf16"])
+def test_placement_device_and_dtype(samples, dtype):
+    # the tiny-test model moved through device="cpu" in each dtype: every tensor the sampler makes follows
+    # it, trajectory-only equals joint bitwise, and bf16 stays near fp32 (the DiT alone runs in bf16)
+    torch.manual_seed(0)
+    plugin = UniverseModel("tiny-test", device="cpu", dtype=dtype, steps=3)
+    plugin.model.dit.perturb(0.05)
+    plugin.model.dit.to(plugin.dtype)
+    m = plugin.model
+    assert m.device == torch.device("cpu") and m.dit.dtype == {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
+    assert m.codec.mean.dtype == torch.float32 and m.traj_scale.dtype == torch.float32
+    cond = m.condition(samples)
+    traj, joint = m.sample(cond, "trajectory"), m.sample(cond, "joint")
+    assert traj["A"].dtype == torch.float32 and torch.equal(traj["A"], joint["A"])
+    preds = plugin.predict(samples, "trajectory")
+    assert all(np.isfinite(p.trajectory).all() for p in preds)
+    if dtype == "bf16":
+        torch.manual_seed(0)
+        ref = Universe(UniverseConfig.preset("tiny-test")).eval()
+        ref.dit.perturb(0.05)
+        # same weights rounded to bf16: the normalised waypoints agree to bf16's ~1e-2 relative precision
+        assert (ref.sample(ref.condition(samples), "trajectory", steps=3)["A"] - traj["A"]).abs().max() < 0.1
+    with pytest.raises(ValueError, match="dtype must be one of"):
+        UniverseModel("tiny-test", dtype="fp8")
+
+
+def test_evaluate_places_a_model_that_takes_a_device(monkeypatch):
+    from vatools import registry, runner
+
+    assert registry.model_takes("universe", "device") and not registry.model_takes("constant_velocity", "device")
+    seen = {}
+    real = runner.resolve_model
+
+    def spy(model, **options):
+        seen.update(options)
+        return real(model, **options)
+    monkeypatch.setattr(runner, "resolve_model", spy)
+    runner.evaluate("universe", "synthetic", model_options={"config": "tiny-test"}, dataset_options={"scenes": 1},
+                    device="cpu", planning=["vatools"], pdms=None, video_quality=False, consistency=False)
+    assert seen["device"] == "cpu"

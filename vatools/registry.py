@@ -186,6 +186,18 @@ def create_model(name: str, **options: Any) -> WorldActionModel:
     return model
 
 
+def model_takes(name: str, option: str) -> bool:
+    """Whether the model plugin ``name``'s factory has a keyword parameter ``option`` (e.g. ``device``)."""
+    import inspect
+
+    try:
+        params = inspect.signature(models.get(name)).parameters
+    except (TypeError, ValueError):
+        return False
+    return option in params and params[option].kind in (inspect.Parameter.KEYWORD_ONLY,
+                                                        inspect.Parameter.POSITIONAL_OR_KEYWORD)
+
+
 def open_dataset(name: str, **options: Any):
     """Instantiate the loader plugin ``name`` with keyword ``options`` (``root``, ``split`` …)."""
     return loaders.get(name)(**options)

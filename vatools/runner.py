@@ -201,7 +201,10 @@ def evaluate(model: Any, dataset: Any = "synthetic", *, out=None, split=None, ro
         model_options = dict(model_options or {})
         if checkpoint is not None:
             model_options["checkpoint"] = checkpoint
-        model = resolve_model(model, **model_options)
+        placement = {}     # a model that can be placed goes where the feature extractors go (--device)
+        if isinstance(model, str) and "device" not in model_options and registry.model_takes(model, "device"):
+            placement["device"] = device
+        model = resolve_model(model, **model_options, **placement)
         loader = resolve_dataset(dataset, split=split, root=root, **(dataset_options or {}))
         tokens = list(tokens) if tokens is not None else loader.tokens()
         samples = list(loader.iter_samples(tokens))

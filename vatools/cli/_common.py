@@ -89,7 +89,8 @@ def add_scoring_args(p: argparse.ArgumentParser) -> None:
                    help="score consistency on an evenly spaced subset of this many samples")
     p.add_argument("--video-samples", type=int, default=None,
                    help="score FID/FVD/KID on an evenly spaced subset of this many samples")
-    p.add_argument("--device", default="auto", help="feature extraction device (auto: cuda if available)")
+    p.add_argument("--device", default="auto",
+                   help="device of the feature extractors and of a model that takes one (auto: cuda if available)")
     p.add_argument("--executor", default="serial", choices=("serial", "local", "ray"),
                    help="where the metric shards run (same numbers on each; default serial)")
     p.add_argument("--workers", type=int, default=None, help="local/ray: worker processes (default: CPU count)")

@@ -11,12 +11,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch
+
 from vatools.schema import Prediction, Sample
 
 from .config import PRESETS, UniverseConfig
 from .model import MODES, Universe
 
 __all__ = ["UniverseConfig", "UniverseModel", "Universe", "PRESETS"]
+
+DTYPES = {"fp32": torch.float32, "float32": torch.float32, "bf16": torch.bfloat16, "bfloat16": torch.bfloat16}
+
+
+def resolve_device(device: str) -> torch.device:
+    """``"auto"`` -> CUDA when available, else the CPU; other names as torch reads them."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
 
 
 class UniverseModel:
@@ -27,13 +38,17 @@ class UniverseModel:
     ``"demo"``) a checkpoint shipped with vatools; with neither, the ``demo`` checkpoint is loaded. Shipped
     checkpoints are sha256-checked. ``predict(samples, mode, steps, seed)`` follows the plugin protocol;
     the same seed gives the same predictions in any process.
+
+    ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"auto"`` = CUDA when available) and ``dtype``
+    (``"fp32"``, ``"bf16"``: the DiT's weights and activations) place the model; ``vatools evaluate --model
+    universe --device cuda`` passes the CLI's device.
     """
 
     name = "universe"
     modes = MODES
 
     def __init__(self, config: UniverseConfig | str | None = None, *, checkpoint=None, steps: int | None = None,
-                 seed: int = 0, batch_size: int = 32, **overrides):
+                 seed: int = 0, batch_size: int = 32, device: str = "cpu", dtype: str = "fp32", **overrides):
         from .checkpoint import SHIPPED, load_checkpoint, shipped_checkpoint
 
         self.checkpoint_sha256 = None
@@ -52,6 +67,11 @@ class UniverseModel:
             cfg = UniverseConfig.preset(config, **overrides) if isinstance(config, str) else config
             self.model, self.info, self.checkpoint = Universe(cfg).eval(), {}, None
         self.steps, self.seed, self.batch_size = steps, seed, batch_size
+        self.device, self.dtype = resolve_device(device), DTYPES.get(dtype)
+        if self.dtype is None:
+            raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+        self.model.to(self.device)
+        self.model.dit.to(self.dtype)        # the DiT in dtype; codec, text encoder and sampler state float32
         cfg = self.model.cfg
         ablations = [text for cond, text in ((cfg.mask == "full", "w.o. mask"), (cfg.mask == "va_open", "V-A open"),
                                              (cfg.lambda_vid == 0, "w.o. video co-training"),

@@ -41,7 +41,7 @@ class PatchPCACodec(nn.Module):
         for f in frames:
             small = cv2.resize(f, (W // CELL * SUB, H // CELL * SUB), interpolation=cv2.INTER_AREA)
             out.append(small)
-        x = torch.from_numpy(np.stack(out)).float() / 127.5 - 1.0          # (N, h*4, w*4, 3)
+        x = torch.from_numpy(np.stack(out)).to(self.mean.device).float() / 127.5 - 1.0   # (N, h*4, w*4, 3)
         N, hh, ww, _ = x.shape
         x = x.reshape(N, hh // SUB, SUB, ww // SUB, SUB, 3).permute(0, 1, 3, 2, 4, 5)
         return x.reshape(N, hh // SUB, ww // SUB, SUB * SUB * 3)
@@ -76,9 +76,9 @@ class PatchPCACodec(nn.Module):
     def decode(self, z: torch.Tensor, size: tuple[int, int], frames_per_latent: int) -> np.ndarray:
         """``(B, C, F, h, w)`` -> uint8 ``(B, F * frames_per_latent, H, W, 3)`` at ``size = (W, H)``."""
         B, C, Fr, h, w = z.shape
-        cells = (z.permute(0, 2, 3, 4, 1).float() * self.scale) @ self.basis.T + self.mean
+        cells = (z.permute(0, 2, 3, 4, 1).to(self.mean.device).float() * self.scale) @ self.basis.T + self.mean
         x = cells.reshape(B * Fr, h, w, SUB, SUB, 3).permute(0, 1, 3, 2, 4, 5).reshape(B * Fr, h * SUB, w * SUB, 3)
-        img = ((x.clamp(-1, 1) + 1) * 127.5).round().byte().numpy()
+        img = ((x.clamp(-1, 1) + 1) * 127.5).round().byte().cpu().numpy()
         out = np.stack([cv2.resize(f, size, interpolation=cv2.INTER_LINEAR) for f in img])
         out = out.reshape(B, Fr, size[1], size[0], 3)
         return np.repeat(out, frames_per_latent, axis=1)
@@ -104,11 +104,12 @@ class ToyTextEncoder(nn.Module):
 
     def encode(self, texts: list[str]) -> torch.Tensor:
         """Text features ``(B, L, D)`` of ``texts``."""
-        out = torch.zeros(len(texts), self.text_len, self.embed.embedding_dim)
+        device = self.embed.weight.device
+        out = torch.zeros(len(texts), self.text_len, self.embed.embedding_dim, device=device)
         for i, t in enumerate(texts):
             ids = self.tokenize(t)
             if ids:
-                out[i, :len(ids)] = self.encoder(self.embed(torch.tensor([ids])))[0]
+                out[i, :len(ids)] = self.encoder(self.embed(torch.tensor([ids], device=device)))[0]
         return out
 
 

@@ -57,7 +57,7 @@ def visibility_matrix(counts: dict[str, int], cfg_mask: str) -> torch.Tensor:
 def sinusoid(t: torch.Tensor, dim: int) -> torch.Tensor:
     """Wan's timestep embedding: cos then sin of ``t`` (0 ... 1000) at ``dim / 2`` frequencies."""
     half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float64) / half)
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float64, device=t.device) / half)
     args = t.double()[:, None] * freqs[None]
     return torch.cat([torch.cos(args), torch.sin(args)], -1).float()
 
@@ -145,8 +145,8 @@ class Backbone(nn.Module):
         self.freq_dim = cfg.freq_dim
 
     def time(self, t: torch.Tensor):
-        """``(embedding (B, d), modulation (B, 6, d))`` of timesteps ``t (B,)``, in float32."""
-        e = self.time_embedding(sinusoid(t, self.freq_dim))
+        """``(embedding (B, d), modulation (B, 6, d))`` of timesteps ``t (B,)``, in the weights' dtype."""
+        e = self.time_embedding(sinusoid(t, self.freq_dim).to(self.time_embedding[0].weight.dtype))
         return e, self.time_projection(e).unflatten(1, (6, -1))
 
 
@@ -171,7 +171,8 @@ class UniverseDiT(nn.Module):
         self.traj_head_mod = nn.Parameter(torch.zeros(1, 2, d))
         self.traj_out = nn.Sequential(nn.Linear(d, d), nn.GELU(approximate="tanh"), nn.Linear(d, 3))
         self._init()
-        self._angles = self._positions()
+        # RoPE angles stay float64 (a buffer would be rounded by ``.to(torch.bfloat16)``); one copy per device
+        self._angles_by_device = {torch.device("cpu"): self._positions()}
 
     # ------------------------------------------------------------------------------------ init
     def _init(self):
@@ -196,6 +197,19 @@ class UniverseDiT(nn.Module):
             if not p.any():
                 p.copy_(torch.randn(p.shape, generator=g) * std)
         return self
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """The dtype of the weights (inputs are cast to it at the embeddings)."""
+        return self.video_in.weight.dtype
+
+    def angles(self, group: str, device) -> torch.Tensor:
+        """The float64 rotary angles of ``group``'s tokens on ``device``."""
+        device = torch.device(device)
+        if device not in self._angles_by_device:
+            cpu = self._angles_by_device[torch.device("cpu")]
+            self._angles_by_device[device] = {g: a.to(device) for g, a in cpu.items()}
+        return self._angles_by_device[device][group]
 
     # ------------------------------------------------------------------------------------ positions
     def _positions(self) -> dict[str, torch.Tensor]:
@@ -233,17 +247,17 @@ class UniverseDiT(nn.Module):
 
     def embed_context(self, hist_latents, velocity):
         """Context tokens: patch-embedded history latents and the velocity token."""
-        vid = self.video_in(self.patchify(hist_latents)) + self.modality[0]
-        vel = self.vel_in(velocity)[:, None] + self.modality[1]
+        vid = self.video_in(self.patchify(hist_latents.to(self.dtype))) + self.modality[0]
+        vel = self.vel_in(velocity.to(self.dtype))[:, None] + self.modality[1]
         return torch.cat([vid, vel], 1)
 
     def embed_video(self, z):
         """Video tokens of noisy future latents ``z``."""
-        return self.video_in(self.patchify(z)) + self.modality[2]
+        return self.video_in(self.patchify(z.to(self.dtype))) + self.modality[2]
 
     def embed_traj(self, a):
         """Waypoint tokens of noisy actions ``a``."""
-        return self.traj_in(a) + self.modality[3]
+        return self.traj_in(a.to(self.dtype)) + self.modality[3]
 
     # ------------------------------------------------------------------------------------ core
     def _backbone_for(self, group: str) -> int:
@@ -258,18 +272,18 @@ class UniverseDiT(nn.Module):
         """
         if self.cfg.mask == "full":
             raise ValueError("mask='full' lets C see V and A: its keys change every step and cannot be prefilled")
-        text = self.text_proj(text_emb)
+        text = self.text_proj(text_emb.to(self.dtype))
         needed = {self._backbone_for(g) for g in groups}
         caches = []
         for b, bb in enumerate(self.backbones):
             if b not in needed:
                 caches.append(None)
                 continue
-            _, mod_c = bb.time(torch.zeros(context_tokens.shape[0]))
+            _, mod_c = bb.time(torch.zeros(context_tokens.shape[0], device=context_tokens.device))
             x, layers = context_tokens, []
             for blk in bb.blocks:
                 mod = blk.modulation + mod_c
-                q, k, v = blk.qkv(x, mod, self._angles["C"])
+                q, k, v = blk.qkv(x, mod, self.angles("C", x.device))
                 tkv = blk.text_kv(text)
                 layers.append({"k": k, "v": v, "text": tkv})
                 x = blk.finish(x, F.scaled_dot_product_attention(q, k, v), mod, tkv)
@@ -291,7 +305,7 @@ class UniverseDiT(nn.Module):
         by_backbone: dict[int, list[str]] = {}
         for g in futures:
             by_backbone.setdefault(self._backbone_for(g), []).append(g)
-        text = None if cache is not None else self.text_proj(text_emb)
+        text = None if cache is not None else self.text_proj(text_emb.to(self.dtype))
         for b, gs in by_backbone.items():
             bb = self.backbones[b]
             _, mod_c = bb.time(torch.zeros_like(p))
@@ -309,7 +323,7 @@ class UniverseDiT(nn.Module):
                 mods = {g: blk.modulation + (mod_c if g == "C" else mod_f) for g in xs}
                 qs = {}
                 for g, x in xs.items():
-                    q, k, v = blk.qkv(x, mods[g], self._angles[g])
+                    q, k, v = blk.qkv(x, mods[g], self.angles(g, x.device))
                     qs[g] = q
                     kv[g] = (k, v)
                 present = [g for g in GROUP_ORDER if g in kv]
@@ -327,7 +341,8 @@ class UniverseDiT(nn.Module):
 
     def _masked_attention(self, qs, kv, present, keys):
         counts = {g: kv[g][0].shape[2] for g in present}
-        allowed = torch.zeros(sum(counts.values()), sum(counts.values()), dtype=torch.bool)
+        total = sum(counts.values())
+        allowed = torch.zeros(total, total, dtype=torch.bool, device=kv[present[0]][0].device)
         starts, s = {}, 0
         for g in present:
             starts[g] = s

@@ -7,7 +7,13 @@ waypoints (x, y, yaw; ego frame, metres, radians) and, in video modes, ``future_
 current velocity, divided by ``traj_scale`` per axis.
 
 Noise: each sample's trajectory noise comes from its own generator seeded by (seed, token), and its video
-noise from another, so the modes see the same noise and a prediction does not depend on its batch.
+noise from another, so the modes see the same noise and a prediction does not depend on its batch. The
+generators run on the CPU and the noise is moved to the model's device, so a seed gives the same noise on
+every device.
+
+Device and precision: every tensor the sampler creates follows the model's device (:attr:`Universe.device`);
+the DiT may run in bfloat16 (inputs are cast at its embeddings) while the sampler state, the codec and the
+text encoder stay float32.
 """
 
 from __future__ import annotations
@@ -58,6 +64,11 @@ class Universe(nn.Module):
         self.text_encoder = text_encoder if text_encoder is not None else ToyTextEncoder(cfg.text_dim, cfg.text_len)
         self.register_buffer("traj_scale", torch.tensor(cfg.traj_scale, dtype=torch.float32))
 
+    @property
+    def device(self) -> torch.device:
+        """Where the model's tensors live."""
+        return self.traj_scale.device
+
     # ------------------------------------------------------------------------------------ data
     def condition(self, samples) -> Conditioning:
         """The :class:`Conditioning` of ``samples`` (history frames, velocity, command text)."""
@@ -70,8 +81,8 @@ class Universe(nn.Module):
         t = dt * torch.arange(1, cfg.traj_points + 1, dtype=torch.float32)
         cv = torch.zeros(len(samples), cfg.traj_points, 3)
         cv[..., :2] = t[None, :, None] * vel[:, None, :]
-        return Conditioning([s.token for s in samples], self.codec.encode(hist, cfg.hist_latent_frames), vel,
-                            [instruction_text(s) for s in samples], cv, dt)
+        return Conditioning([s.token for s in samples], self.codec.encode(hist, cfg.hist_latent_frames).to(self.device),
+                            vel.to(self.device), [instruction_text(s) for s in samples], cv.to(self.device), dt)
 
     def targets(self, samples, cond: Conditioning):
         """Normalised GT waypoints ``(B, K, 3)`` with validity, and future latents ``(B, C, Ff, h, w)``."""
@@ -83,35 +94,39 @@ class Universe(nn.Module):
             n = min(K, s.horizon)
             traj[i, :n] = torch.tensor(s.trajectory[:n], dtype=torch.float32)
             valid[i, :n] = torch.tensor(s.trajectory_valid[:n])
+        traj, valid = traj.to(self.device), valid.to(self.device)
         y0 = (traj - cond.cv) / self.traj_scale
         fut = None
         if cfg.lambda_vid > 0:
             clips = np.stack([_clip(s.future_frames or s.history_frames[-1:], cfg.future_frames) for s in samples])
-            fut = self.codec.encode(clips, cfg.fut_latent_frames)
+            fut = self.codec.encode(clips, cfg.fut_latent_frames).to(self.device)
         return y0, valid, fut
 
     # ------------------------------------------------------------------------------------ training
     def loss(self, cond: Conditioning, y0_a, valid, y0_v=None, generator=None) -> dict:
-        """``L = L_act + lambda_vid L_vid`` at one flow time per sample (shared by V and A)."""
-        B = y0_a.shape[0]
-        p = flow.sample_p(B, self.cfg.shift, generator)
+        """``L = L_act + lambda_vid L_vid`` at one flow time per sample (shared by V and A).
+
+        ``generator`` is a CPU generator: draws are made there and moved to the model's device.
+        """
+        B, dev = y0_a.shape[0], self.device
+        p = flow.sample_p(B, self.cfg.shift, generator).to(dev)
         text = self.text_encoder.encode(cond.texts)
-        eps_a = torch.randn(y0_a.shape, generator=generator)
+        eps_a = torch.randn(y0_a.shape, generator=generator).to(dev)
         ya = flow.noisy(y0_a, eps_a, p)
         if self.cfg.clamp_trajectory:
             ya = ya.clamp(-1, 1)
         groups = {"C": self.dit.embed_context(cond.hist, cond.velocity), "A": self.dit.embed_traj(ya)}
         use_video = self.cfg.lambda_vid > 0 and y0_v is not None
         if use_video:
-            eps_v = torch.randn(y0_v.shape, generator=generator)
+            eps_v = torch.randn(y0_v.shape, generator=generator).to(dev)
             groups["V"] = self.dit.embed_video(flow.noisy(y0_v, eps_v, p))
         out = self.dit.forward_groups(groups, p, text_emb=text)
-        err = (out["A"] - flow.target(y0_a, eps_a)).pow(2).mean(-1)
+        err = (out["A"].float() - flow.target(y0_a, eps_a)).pow(2).mean(-1)
         l_act = (err * valid).sum() / valid.sum().clamp_min(1)
         total = l_act
-        l_vid = torch.zeros(())
+        l_vid = torch.zeros((), device=dev)
         if use_video:
-            l_vid = (out["V"] - flow.target(y0_v, eps_v)).pow(2).mean()
+            l_vid = (out["V"].float() - flow.target(y0_v, eps_v)).pow(2).mean()
             total = l_act + self.cfg.lambda_vid * l_vid
         return {"loss": total, "l_act": l_act.detach(), "l_vid": l_vid.detach()}
 
@@ -121,7 +136,7 @@ class Universe(nn.Module):
         for tok in tokens:
             g = torch.Generator().manual_seed((seed * 1_000_003 + zlib.crc32(tok.encode()) * 2 + stream) % 2**63)
             out.append(torch.randn(shape, generator=g))
-        return torch.stack(out)
+        return torch.stack(out).to(self.device)
 
     @torch.no_grad()
     def sample(self, cond: Conditioning, mode: str = "trajectory", steps: int | None = None, seed: int = 0,
@@ -146,26 +161,26 @@ class Universe(nn.Module):
         if "V" in active:
             ys["V"] = self._noise(cond.tokens, (cfg.latent_channels, cfg.fut_latent_frames, h, w), seed, 1)
         if noise:
-            ys.update({g: v.clone() for g, v in noise.items() if g in active})
+            ys.update({g: v.to(self.device, torch.float32).clone() for g, v in noise.items() if g in active})
         text = self.text_encoder.encode(cond.texts)
         ctx = self.dit.embed_context(cond.hist, cond.velocity)
         kv = self.dit.prefill(ctx, text, active) if cache and cfg.mask != "full" else None
         grid = flow.p_grid(steps, cfg.shift)
         for k in range(steps):
-            p = torch.full((B,), float(grid[k]))
+            p = torch.full((B,), float(grid[k]), device=self.device)
             groups = {g: (self.dit.embed_traj(ys[g]) if g == "A" else self.dit.embed_video(ys[g])) for g in active}
             if kv is None:
                 groups["C"] = ctx
             v = self.dit.forward_groups(groups, p, text_emb=text, cache=kv, attention=attention)
             for g in active:
-                ys[g] = flow.euler_step(ys[g], v[g], float(grid[k]), float(grid[k + 1]))
+                ys[g] = flow.euler_step(ys[g], v[g].float(), float(grid[k]), float(grid[k + 1]))
                 if g == "A" and cfg.clamp_trajectory:
                     ys[g] = ys[g].clamp(-1, 1)
         return ys
 
     def waypoints(self, cond: Conditioning, a: torch.Tensor) -> np.ndarray:
         """Normalised waypoints -> ego-frame ``(B, K, 3)``."""
-        return (a * self.traj_scale + cond.cv).double().numpy()
+        return (a.float() * self.traj_scale + cond.cv).double().cpu().numpy()
 
     def frames(self, v: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
         """Decoded uint8 frames ``(B, F, H, W, 3)`` of video latents ``v`` at ``size``."""
