@@ -258,3 +258,30 @@ def test_evaluate_places_a_model_that_takes_a_device(monkeypatch):
     runner.evaluate("universe", "synthetic", model_options={"config": "tiny-test"}, dataset_options={"scenes": 1},
                     device="cpu", planning=["vatools"], pdms=None, video_quality=False, consistency=False)
     assert seen["device"] == "cpu"
+
+
+def test_train_ablations_and_the_full_mask_refusal(tmp_path, synthetic_samples, capsys):
+    from vatools.cli import main
+    from vatools.cli.train import _ablated_config
+    from vatools.plugins.universe.checkpoint import load_checkpoint
+    from vatools.plugins.universe.train import train
+
+    # the CLI's --mask full --lambda-vid 0.5 --future-frames 4 become these UniverseConfig fields
+    cfg = _ablated_config("universe", "tiny-test", {"mask": "full", "lambda_vid": 0.5, "future_frames": 4})
+    record = train(cfg, synthetic_samples[:4], tmp_path, steps=1, batch_size=2, codec_frames=4)
+    model, _ = load_checkpoint(tmp_path / record["checkpoint"])
+    assert (model.cfg.mask, model.cfg.lambda_vid, model.cfg.future_frames) == ("full", 0.5, 4)
+    ckpt = tmp_path / record["checkpoint"]
+    plugin = UniverseModel(checkpoint=ckpt)
+    assert plugin.label == "UNIVERSE (w.o. mask)"
+    with pytest.raises(ValueError, match="trained with mask='full'"):
+        plugin.predict(synthetic_samples[:1], "trajectory")
+    forced = UniverseModel(checkpoint=ckpt, force_trajectory_only=True).predict(synthetic_samples[:1], "trajectory")
+    assert forced[0].trajectory.shape == (8, 3)
+    assert plugin.predict(synthetic_samples[:1], "joint")[0].video.shape[0] == 4
+    # a bad ablation is refused before any data is read
+    assert main(["train", "universe", "--config", "tiny-test", "--future-frames", "3",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "future_frames 3 is not a multiple of fut_latent_frames 2" in capsys.readouterr().err
+    with pytest.raises(SystemExit):                                                         # argparse choices
+        main(["train", "universe", "--config", "tiny-test", "--variant", "nope"])

@@ -41,14 +41,16 @@ class UniverseModel:
 
     ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"auto"`` = CUDA when available) and ``dtype``
     (``"fp32"``, ``"bf16"``: the DiT's weights and activations) place the model; ``vatools evaluate --model
-    universe --device cuda`` passes the CLI's device.
+    universe --device cuda`` passes the CLI's device. A model trained with ``mask="full"`` refuses
+    trajectory-only inference unless ``force_trajectory_only``.
     """
 
     name = "universe"
     modes = MODES
 
     def __init__(self, config: UniverseConfig | str | None = None, *, checkpoint=None, steps: int | None = None,
-                 seed: int = 0, batch_size: int = 32, device: str = "cpu", dtype: str = "fp32", **overrides):
+                 seed: int = 0, batch_size: int = 32, device: str = "cpu", dtype: str = "fp32",
+                 force_trajectory_only: bool = False, **overrides):
         from .checkpoint import SHIPPED, load_checkpoint, shipped_checkpoint
 
         self.checkpoint_sha256 = None
@@ -67,6 +69,7 @@ class UniverseModel:
             cfg = UniverseConfig.preset(config, **overrides) if isinstance(config, str) else config
             self.model, self.info, self.checkpoint = Universe(cfg).eval(), {}, None
         self.steps, self.seed, self.batch_size = steps, seed, batch_size
+        self.force_trajectory_only = bool(force_trajectory_only)
         self.device, self.dtype = resolve_device(device), DTYPES.get(dtype)
         if self.dtype is None:
             raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
@@ -99,6 +102,11 @@ class UniverseModel:
         """Predictions of ``samples`` in ``mode`` with ``steps`` Euler steps; same seed, same output."""
         if mode not in MODES:
             raise ValueError(f"model 'universe' has no mode {mode!r}; it supports {MODES}")
+        if mode == "trajectory" and self.config.mask == "full" and not self.force_trajectory_only:
+            raise ValueError("this UNIVERSE model was trained with mask='full': its trajectory tokens always saw the "
+                             "video tokens, so trajectory-only inference is not what it was trained for; use mode "
+                             "'joint', or force it (force_trajectory_only=True, --model-option "
+                             "force_trajectory_only=true)")
         steps = steps or self.steps or self.config.steps
         seed = self.seed if seed is None else seed
         out = []

@@ -72,6 +72,9 @@ class UniverseConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.dim % self.heads:
             raise ValueError(f"dim {self.dim} is not a multiple of heads {self.heads}")
+        if self.future_frames % self.fut_latent_frames:      # each latent frame decodes to the same frame count
+            raise ValueError(f"future_frames {self.future_frames} is not a multiple of fut_latent_frames "
+                             f"{self.fut_latent_frames}")
         h, w = self.latent_hw
         if h % self.patch or w % self.patch:
             raise ValueError(f"latent_hw {self.latent_hw} is not a multiple of the patch {self.patch}")
