@@ -119,3 +119,28 @@ def test_wan_transformer_weights_load_into_the_dit_and_compute_the_same():
         hh = dit.video_norm(theirs.float()) * (1 + mod_h[:, 1:2]) + mod_h[:, 0:1]
         mine = dit.unpatchify(dit.video_out(hh), 2)
         torch.testing.assert_close(mine, h, rtol=1e-5, atol=1e-5)
+
+
+def test_the_5b_transformer_maps_onto_the_dit_key_for_key():
+    # Wan2.2-TI2V-5B's transformer (its published config) and the wan22-5b DiT, both on the meta device (no
+    # memory, no download): every Wan tensor has a home of the same shape, and only the trajectory-side modules
+    # (no Wan counterpart) keep their initialisation
+    from vatools.plugins.universe import UniverseConfig
+    from vatools.plugins.universe.dit import UniverseDiT
+    from vatools.plugins.universe.wan22 import map_wan_state
+
+    with torch.device("meta"):
+        wan = diffusers.WanTransformer3DModel(patch_size=(1, 2, 2), num_attention_heads=24, attention_head_dim=128,
+                                              in_channels=48, out_channels=48, text_dim=4096, freq_dim=256,
+                                              ffn_dim=14336, num_layers=30, cross_attn_norm=True,
+                                              qk_norm="rms_norm_across_heads", eps=1e-6, rope_max_seq_len=1024)
+        cfg = UniverseConfig.preset("wan22-5b")
+        dit = UniverseDiT(cfg)
+    state = wan.state_dict()
+    assert 4.9e9 < sum(v.numel() for v in state.values()) < 5.1e9                # the 5B model
+    mapped, unused = map_wan_state(state, cfg)
+    own = dit.state_dict()
+    assert unused == []                                                          # nothing unexpected
+    assert {k: tuple(v.shape) for k, v in mapped.items()} == {k: tuple(own[k].shape) for k in mapped}
+    missing = sorted(set(own) - set(mapped))
+    assert {k.split(".")[0] for k in missing} == {"vel_in", "traj_in", "traj_out", "modality", "traj_head_mod"}

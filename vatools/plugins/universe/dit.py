@@ -64,7 +64,7 @@ def sinusoid(t: torch.Tensor, dim: int) -> torch.Tensor:
 
 def rope_angles(positions: torch.Tensor, dim: int, theta: float = 10000.0) -> torch.Tensor:
     """``(..., dim / 2)`` rotary angles of scalar positions."""
-    freqs = 1.0 / theta ** (torch.arange(0, dim, 2, dtype=torch.float64) / dim)
+    freqs = 1.0 / theta ** (torch.arange(0, dim, 2, dtype=torch.float64, device=positions.device) / dim)
     return positions.double()[..., None] * freqs
 
 
@@ -219,15 +219,17 @@ class UniverseDiT(nn.Module):
         d_h = d_w = 2 * (hd // 6)
         gh, gw = cfg.grid
 
+        cpu = torch.device("cpu")         # host tables, whatever the default device (e.g. meta) is
+
         def video(frame0, frames):
-            f, r, c = torch.meshgrid(torch.arange(frame0, frame0 + frames), torch.arange(gh), torch.arange(gw),
-                                     indexing="ij")
+            f, r, c = torch.meshgrid(torch.arange(frame0, frame0 + frames, device=cpu), torch.arange(gh, device=cpu),
+                                     torch.arange(gw, device=cpu), indexing="ij")
             return torch.cat([rope_angles(f.flatten(), d_t), rope_angles(r.flatten(), d_h),
                               rope_angles(c.flatten(), d_w)], -1)
 
         hist, fut = cfg.hist_latent_frames, cfg.fut_latent_frames
-        vel = rope_angles(torch.tensor([float(hist)]), hd)
-        traj = rope_angles(torch.linspace(hist, hist + fut - 1, cfg.traj_points), hd)
+        vel = rope_angles(torch.tensor([float(hist)], device=cpu), hd)
+        traj = rope_angles(torch.linspace(hist, hist + fut - 1, cfg.traj_points, device=cpu), hd)
         return {"C": torch.cat([video(0, hist), vel]), "V": video(hist, fut), "A": traj}
 
     # ------------------------------------------------------------------------------------ embeddings

@@ -95,6 +95,14 @@ class UMT5TextEncoder:
 def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
     """Map a diffusers ``WanTransformer3DModel`` state dict onto :class:`~.dit.UniverseDiT` parameter names.
 
+    See :func:`map_wan_state`, which also names the Wan keys nothing took.
+    """
+    return map_wan_state(wan_state, cfg, backbones)[0]
+
+
+def map_wan_state(wan_state: dict, cfg, backbones: int = 1) -> tuple[dict, list[str]]:
+    """``(mapped state, unused Wan keys)`` of a diffusers ``WanTransformer3DModel`` state dict.
+
     The block layout is the same (diffusers' ``norm2`` is the affine cross-attention norm, ours ``norm3``).
     The video patch embedding (a Conv3d) becomes a Linear on ``(C, p, p)`` patches, and the output projection's
     rows are reordered from diffusers' ``(p_h, p_w, C)`` to ``(C, p_h, p_w)``. The trajectory and velocity
@@ -102,7 +110,8 @@ def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
     ``backbones=2`` (the Two-DiT variant) both backbones start from the same weights.
     """
     p, c = cfg.patch, cfg.latent_channels
-    out = {}
+    out: dict = {}
+    unused = []
     pairs = {"condition_embedder.time_embedder.linear_1": "time_embedding.0",
              "condition_embedder.time_embedder.linear_2": "time_embedding.2",
              "condition_embedder.time_proj": "time_projection.1"}
@@ -112,6 +121,7 @@ def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
              "norm2": "norm3", "ffn.net.0.proj": "ffn.0", "ffn.net.2": "ffn.2"}
     for key, value in wan_state.items():
         name, _, leaf = key.rpartition(".")
+        before = len(out)
         for b in range(backbones):
             if name in pairs:
                 out[f"backbones.{b}.{pairs[name]}.{leaf}"] = value
@@ -137,7 +147,9 @@ def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
             out["video_out.weight"] = value.reshape(p, p, c, -1).permute(2, 0, 1, 3).reshape(c * p * p, -1)
         elif key == "proj_out.bias":
             out["video_out.bias"] = value.reshape(p, p, c).permute(2, 0, 1).reshape(-1)
-    return out
+        if len(out) == before:
+            unused.append(key)
+    return out, unused
 
 
 def load_wan_transformer(dit, root=None, state: dict | None = None) -> list[str]:
