@@ -35,6 +35,14 @@ def wan_root(tmp_path_factory):
                             unk_token="<unk>").save_pretrained(root / "tokenizer")
     UMT5EncoderModel(UMT5Config(vocab_size=len(vocab), d_model=32, d_kv=8, d_ff=64, num_layers=2, num_heads=4)
                      ).save_pretrained(root / "text_encoder")
+    wan = diffusers.WanTransformer3DModel(patch_size=(1, 2, 2), num_attention_heads=2, attention_head_dim=12,
+                                          in_channels=z, out_channels=z, text_dim=32, freq_dim=16, ffn_dim=32,
+                                          num_layers=2, cross_attn_norm=True, qk_norm="rms_norm_across_heads",
+                                          eps=1e-6, rope_max_seq_len=32)
+    with torch.no_grad():
+        for p in wan.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    wan.save_pretrained(root / "transformer")
     return root
 
 
@@ -144,3 +152,89 @@ def test_the_5b_transformer_maps_onto_the_dit_key_for_key():
     assert {k: tuple(v.shape) for k, v in mapped.items()} == {k: tuple(own[k].shape) for k in mapped}
     missing = sorted(set(own) - set(mapped))
     assert {k.split(".")[0] for k in missing} == {"vel_in", "traj_in", "traj_out", "modality", "traj_head_mod"}
+
+
+#: the tiny folder's geometry: 64 x 96 frames, 4 x 6 latents (the VAE's 16x stride), 8 text tokens
+TINY = {"image_hw": (64, 96), "latent_hw": (4, 6), "text_len": 8}
+
+
+def _wan_samples(n_hist=5, n=2):
+    from vatools.schema import Sample
+
+    rng = np.random.default_rng(0)
+    return [Sample(token=f"t{i}", dataset="x", scene="s", timestamp_us=0, trajectory=np.zeros((8, 3)),
+                   trajectory_valid=np.ones(8, bool), ego_velocity=np.array([5.0, 0.0]), command="straight",
+                   history_frames=tuple(rng.integers(0, 255, (48, 80, 3), dtype=np.uint8) for _ in range(n_hist)),
+                   future_frames=tuple(rng.integers(0, 255, (48, 80, 3), dtype=np.uint8) for _ in range(8)))
+            for i in range(n)]
+
+
+def test_from_wan_assembles_the_model_and_keeps_wans_conventions(wan_root):
+    from vatools.plugins.universe import UniverseModel
+
+    m = UniverseModel.from_wan(wan_root, device="cpu", dtype="fp32", config_overrides=TINY)
+    net, cfg = m.model, m.config
+    assert cfg.velocity == "wan" and (cfg.dim, cfg.heads, cfg.layers, cfg.latent_channels, cfg.text_dim) == \
+        (24, 2, 2, 48, 32)
+    assert cfg.history_frames == 5 and not net.dit.modality[0].any() and not net.dit.modality[2].any()
+    samples = _wan_samples()
+    # 5 frames of another size, resized to 64 x 96 and encoded causally: 1 + 4 / 4 = 2 latent frames
+    cond = net.condition(samples)
+    assert tuple(cond.hist.shape) == (2, 48, 2, 4, 6)
+    joint, traj = net.sample(cond, "joint", steps=2), net.sample(cond, "trajectory", steps=2)
+    assert torch.equal(joint["A"], traj["A"])
+    preds = m.predict(samples, "joint", steps=2)
+    # no camera on these samples: frames at the model's 64 x 96
+    assert preds[0].video.shape == (8, 64, 96, 3) and preds[0].trajectory.shape == (8, 3)
+    assert net.frames(net.sample(cond, "video", steps=1)["V"], (80, 48), cond).shape == (2, 8, 48, 80, 3)
+    with pytest.raises(ValueError, match="has 4 history frames and this UNIVERSE preset needs 5"):
+        net.condition(_wan_samples(n_hist=4))
+    bf16 = UniverseModel.from_wan(wan_root, device="cpu", dtype="bf16", config_overrides=TINY)
+    assert bf16.model.dit.dtype == torch.bfloat16 and bf16.model.dit.video_in.weight.dtype == torch.bfloat16
+    assert bf16.model.traj_scale.dtype == torch.float32
+
+
+def test_the_causal_clip_round_trip_is_diffusers(wan_root):
+    # targets encode history + future as one 13-frame clip (4 latent frames, the last 2 the future), and the
+    # decode runs on the clean history latents with the future ones and drops the 5 history frames: the same
+    # as diffusers' AutoencoderKLWan on that clip
+    from vatools.plugins.universe import UniverseModel
+
+    m = UniverseModel.from_wan(wan_root, device="cpu", dtype="fp32", config_overrides=TINY)
+    net, samples = m.model, _wan_samples()
+    cond = net.condition(samples)
+    _, _, fut = net.targets(samples, cond)
+    vae, codec = net.codec.vae, net.codec
+    import cv2
+    clip = np.stack([[cv2.resize(f, (96, 64), interpolation=cv2.INTER_LINEAR)
+                      for f in s.history_frames + s.future_frames] for s in samples])
+    x = torch.from_numpy(clip).permute(0, 4, 1, 2, 3).float() / 127.5 - 1.0
+    with torch.no_grad():
+        z = (vae.encode(x).latent_dist.mode() - codec.mean) / codec.std
+    torch.testing.assert_close(fut, z[:, :, 2:])
+    torch.testing.assert_close(cond.hist, z[:, :, :2])                       # causal: history alone = its prefix
+    frames = net.frames(fut, (96, 64), cond)
+    with torch.no_grad():                        # the same latents: the clean history, then the future
+        ref = vae.decode(torch.cat([cond.hist, fut], 2) * codec.std + codec.mean).sample
+    ref = ((ref.clamp(-1, 1) + 1) * 127.5).round().byte().permute(0, 2, 3, 4, 1).numpy()[:, 5:13]
+    np.testing.assert_array_equal(frames, ref)
+
+
+def test_wan_velocity_convention_flips_the_euler_step():
+    # the same network under velocity="wan" moves the state the other way: its output is eps - x0 = -v
+    from vatools.plugins.universe import Universe, UniverseConfig
+
+    torch.manual_seed(0)
+    paper = Universe(UniverseConfig.preset("tiny-test")).eval()
+    paper.dit.perturb(0.05)
+    wan = Universe(UniverseConfig.preset("tiny-test", velocity="wan")).eval()
+    wan.load_state_dict(paper.state_dict())
+    from vatools.plugins.universe.model import Conditioning
+    cfg = paper.cfg
+    h, w = cfg.latent_hw
+    cond = Conditioning(["a"], torch.randn(1, cfg.latent_channels, cfg.hist_latent_frames, h, w),
+                        torch.tensor([[4.0, 0.0]]), ["go straight"], torch.zeros(1, cfg.traj_points, 3), 0.5)
+    y0 = torch.randn(1, cfg.traj_points, 3)
+    a = paper.sample(cond, "trajectory", steps=1, noise={"A": y0})["A"]
+    b = wan.sample(cond, "trajectory", steps=1, noise={"A": y0})["A"]
+    torch.testing.assert_close(a - y0, -(b - y0))

@@ -50,13 +50,15 @@ class UniverseModel:
 
     def __init__(self, config: UniverseConfig | str | None = None, *, checkpoint=None, steps: int | None = None,
                  seed: int = 0, batch_size: int = 32, device: str = "cpu", dtype: str = "fp32",
-                 force_trajectory_only: bool = False, **overrides):
+                 force_trajectory_only: bool = False, model: Universe | None = None, **overrides):
         from .checkpoint import SHIPPED, load_checkpoint, shipped_checkpoint
 
         self.checkpoint_sha256 = None
-        if checkpoint is None and config is None:
+        if checkpoint is None and config is None and model is None:
             checkpoint = "demo"
-        if checkpoint in SHIPPED:
+        if model is not None:                     # an assembled network (``from_wan``)
+            self.model, self.info, self.checkpoint = model.eval(), {}, None
+        elif checkpoint in SHIPPED:
             path, record = shipped_checkpoint(checkpoint)
             self.model, self.info = load_checkpoint(path, sha256=record["sha256"])
             self.checkpoint, self.checkpoint_sha256 = str(path), record["sha256"]
@@ -81,6 +83,40 @@ class UniverseModel:
                                              (cfg.variant == "two_dit", "Two-DiT")) if cond]
         #: the name tables print: the paper's ablation names for variants
         self.label = "UNIVERSE" + (f" ({', '.join(ablations)})" if ablations else "")
+
+    @classmethod
+    def from_wan(cls, root, *, device: str = "auto", dtype: str = "bf16", config_overrides: dict | None = None,
+                 **options) -> UniverseModel:
+        """UNIVERSE assembled from a local diffusers Wan2.2-TI2V-5B folder (nothing is downloaded).
+
+        ``root`` holds ``vae/``, ``text_encoder/``, ``tokenizer/`` and ``transformer/``: the VAE (float32) as
+        the codec, umT5 (in ``dtype``) as the text encoder, and the transformer mapped onto the DiT, built and
+        read in ``dtype`` (no float32 copy of the 5B weights). The DiT keeps Wan's velocity convention
+        (``velocity="wan"``: the sampler converts with ``from_wan_velocity``), and the modality embeddings of
+        the video tokens start at zero, so the video path computes what Wan computes; the trajectory modules
+        are new (a UNIVERSE checkpoint trains them). The geometry comes from ``transformer/config.json``
+        (:func:`.wan22.wan_config`, ``config_overrides`` replace fields); the preset wants 5 history frames
+        (``--dataset-option history=5``).
+        """
+        from .wan22 import UMT5TextEncoder, Wan22Codec, load_wan_transformer, wan_config
+
+        place, torch_dtype = resolve_device(device), DTYPES.get(dtype)
+        if torch_dtype is None:
+            raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+        cfg = wan_config(root, **(config_overrides or {}))
+        codec = Wan22Codec(root, device=str(place), image_hw=cfg.image_hw)
+        text = UMT5TextEncoder(root, text_len=cfg.text_len, device=str(place), dtype=torch_dtype)
+        previous = torch.get_default_dtype()
+        torch.set_default_dtype(torch_dtype)                 # the DiT is created in dtype, never in float32
+        try:
+            net = Universe(cfg, codec=codec, text_encoder=text)
+        finally:
+            torch.set_default_dtype(previous)
+        load_wan_transformer(net.dit, root, dtype=torch_dtype)
+        with torch.no_grad():
+            net.dit.modality[0].zero_()                      # C_vid and V: Wan has no modality embedding
+            net.dit.modality[2].zero_()
+        return cls(model=net, device=device, dtype=dtype, **options)
 
     @property
     def config(self) -> UniverseConfig:
@@ -119,7 +155,7 @@ class UniverseModel:
             if "V" in ys:
                 cams = [s.camera for s in batch]
                 size = (cams[0].width, cams[0].height) if cams[0] is not None else self.config.image_hw[::-1]
-                video = self.model.frames(ys["V"], size)
+                video = self.model.frames(ys["V"], size, cond)
             for j, s in enumerate(batch):
                 out.append(Prediction(token=s.token, trajectory=None if traj is None else traj[j],
                                       dt_s=cond.dt_s, video=None if video is None else video[j], mode=mode,

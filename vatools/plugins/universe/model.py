@@ -21,6 +21,7 @@ from __future__ import annotations
 import zlib
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -46,10 +47,18 @@ class Conditioning:
     dt_s: float
 
 
-def _clip(refs, n: int) -> np.ndarray:
+def _history_clip(sample, n: int) -> np.ndarray:
+    """The last ``n`` history frames (oldest first); fewer is an error, never a repeated current frame."""
+    refs = sample.history_frames
+    if len(refs) < n:
+        raise ValueError(f"sample {sample.token!r} has {len(refs)} history frames and this UNIVERSE preset needs {n}: "
+                         f"load the dataset with history={n} (e.g. --dataset-option history={n})")
+    return np.stack([load_frame(r) for r in refs[len(refs) - n:]])
+
+
+def _future_clip(refs, n: int) -> np.ndarray:
+    """``n`` future frames, the last repeated past the scene end (training targets only)."""
     frames = [load_frame(r) for r in refs]
-    if not frames:
-        raise ValueError("a sample without frames cannot condition UNIVERSE")
     frames = frames + [frames[-1]] * (n - len(frames))
     return np.stack(frames[:n])
 
@@ -73,7 +82,9 @@ class Universe(nn.Module):
     def condition(self, samples) -> Conditioning:
         """The :class:`Conditioning` of ``samples`` (history frames, velocity, command text)."""
         cfg = self.cfg
-        hist = np.stack([_clip(s.history_frames, cfg.history_frames) for s in samples])
+        if any(not s.history_frames for s in samples):
+            raise ValueError("a sample without frames cannot condition UNIVERSE")
+        hist = np.stack([_history_clip(s, cfg.history_frames) for s in samples])
         dt = samples[0].trajectory_dt_s
         if any(abs(s.trajectory_dt_s - dt) > 1e-9 for s in samples):
             raise ValueError("a batch mixes trajectory step lengths")
@@ -98,8 +109,14 @@ class Universe(nn.Module):
         y0 = (traj - cond.cv) / self.traj_scale
         fut = None
         if cfg.lambda_vid > 0:
-            clips = np.stack([_clip(s.future_frames or s.history_frames[-1:], cfg.future_frames) for s in samples])
-            fut = self.codec.encode(clips, cfg.fut_latent_frames).to(self.device)
+            clips = np.stack([_future_clip(s.future_frames or s.history_frames[-1:], cfg.future_frames)
+                              for s in samples])
+            if getattr(self.codec, "causal", False):     # a causal VAE encodes history + future as one clip
+                hist = np.stack([_history_clip(s, cfg.history_frames) for s in samples])
+                z = self.codec.encode(np.concatenate([hist, clips], 1), cfg.hist_latent_frames + cfg.fut_latent_frames)
+                fut = z[:, :, cfg.hist_latent_frames:].to(self.device)
+            else:
+                fut = self.codec.encode(clips, cfg.fut_latent_frames).to(self.device)
         return y0, valid, fut
 
     # ------------------------------------------------------------------------------------ training
@@ -110,7 +127,7 @@ class Universe(nn.Module):
         """
         B, dev = y0_a.shape[0], self.device
         p = flow.sample_p(B, self.cfg.shift, generator).to(dev)
-        text = self.text_encoder.encode(cond.texts)
+        text = self.text_encoder.encode(cond.texts).to(self.device)
         eps_a = torch.randn(y0_a.shape, generator=generator).to(dev)
         ya = flow.noisy(y0_a, eps_a, p)
         if self.cfg.clamp_trajectory:
@@ -121,12 +138,13 @@ class Universe(nn.Module):
             eps_v = torch.randn(y0_v.shape, generator=generator).to(dev)
             groups["V"] = self.dit.embed_video(flow.noisy(y0_v, eps_v, p))
         out = self.dit.forward_groups(groups, p, text_emb=text)
-        err = (out["A"].float() - flow.target(y0_a, eps_a)).pow(2).mean(-1)
+        sign = -1.0 if self.cfg.velocity == "wan" else 1.0      # Wan's network predicts eps - x0 = -v
+        err = (out["A"].float() - sign * flow.target(y0_a, eps_a)).pow(2).mean(-1)
         l_act = (err * valid).sum() / valid.sum().clamp_min(1)
         total = l_act
         l_vid = torch.zeros((), device=dev)
         if use_video:
-            l_vid = (out["V"].float() - flow.target(y0_v, eps_v)).pow(2).mean()
+            l_vid = (out["V"].float() - sign * flow.target(y0_v, eps_v)).pow(2).mean()
             total = l_act + self.cfg.lambda_vid * l_vid
         return {"loss": total, "l_act": l_act.detach(), "l_vid": l_vid.detach()}
 
@@ -162,7 +180,7 @@ class Universe(nn.Module):
             ys["V"] = self._noise(cond.tokens, (cfg.latent_channels, cfg.fut_latent_frames, h, w), seed, 1)
         if noise:
             ys.update({g: v.to(self.device, torch.float32).clone() for g, v in noise.items() if g in active})
-        text = self.text_encoder.encode(cond.texts)
+        text = self.text_encoder.encode(cond.texts).to(self.device)
         ctx = self.dit.embed_context(cond.hist, cond.velocity)
         kv = self.dit.prefill(ctx, text, active) if cache and cfg.mask != "full" else None
         grid = flow.p_grid(steps, cfg.shift)
@@ -173,7 +191,8 @@ class Universe(nn.Module):
                 groups["C"] = ctx
             v = self.dit.forward_groups(groups, p, text_emb=text, cache=kv, attention=attention)
             for g in active:
-                ys[g] = flow.euler_step(ys[g], v[g].float(), float(grid[k]), float(grid[k + 1]))
+                vel = v[g].float() if cfg.velocity == "paper" else flow.from_wan_velocity(v[g].float())
+                ys[g] = flow.euler_step(ys[g], vel, float(grid[k]), float(grid[k + 1]))
                 if g == "A" and cfg.clamp_trajectory:
                     ys[g] = ys[g].clamp(-1, 1)
         return ys
@@ -182,6 +201,20 @@ class Universe(nn.Module):
         """Normalised waypoints -> ego-frame ``(B, K, 3)``."""
         return (a.float() * self.traj_scale + cond.cv).double().cpu().numpy()
 
-    def frames(self, v: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
-        """Decoded uint8 frames ``(B, F, H, W, 3)`` of video latents ``v`` at ``size``."""
-        return self.codec.decode(v, size, self.cfg.future_frames // self.cfg.fut_latent_frames)
+    def frames(self, v: torch.Tensor, size: tuple[int, int], cond: Conditioning | None = None) -> np.ndarray:
+        """Decoded uint8 frames ``(B, F, H, W, 3)`` of video latents ``v`` at ``size = (W, H)``.
+
+        A causal codec (Wan's VAE) decodes the clean history latents of ``cond`` and ``v`` as one clip, and
+        the history's frames are dropped after.
+        """
+        cfg = self.cfg
+        if not getattr(self.codec, "causal", False):
+            return self.codec.decode(v, size, cfg.future_frames // cfg.fut_latent_frames)
+        if cond is None:
+            raise ValueError("a causal codec decodes the future after the history: pass the conditioning")
+        clip = self.codec.decode(torch.cat([cond.hist.float().cpu(), v.float().cpu()], 2))
+        future = clip[:, cfg.history_frames:cfg.history_frames + cfg.future_frames]
+        if future.shape[2:4] != (size[1], size[0]):
+            future = np.stack([np.stack([cv2.resize(f, size, interpolation=cv2.INTER_LINEAR) for f in clip_])
+                               for clip_ in future])
+        return future

@@ -23,9 +23,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from vatools.schema import load_frame
+
 from .checkpoint import save_checkpoint
 from .config import UniverseConfig
-from .model import Universe, _clip
+from .model import Universe
 
 log = logging.getLogger("vatools.universe")
 
@@ -89,7 +91,7 @@ def fit_codec(model: Universe, samples, n_frames: int, seed: int) -> None:
     """Fit the codec's PCA basis to ``n_frames`` frames drawn from ``samples``."""
     rng = np.random.default_rng(seed)
     picks = rng.choice(len(samples), size=min(n_frames, len(samples)), replace=False)
-    frames = np.concatenate([_clip(samples[i].history_frames[-1:], 1) for i in sorted(picks)])
+    frames = np.stack([load_frame(samples[i].history_frames[-1]) for i in sorted(picks)])
     model.codec.fit(frames)
 
 

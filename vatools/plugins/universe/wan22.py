@@ -30,9 +30,17 @@ def _require():
 
 
 class Wan22Codec:
-    """Wan2.2 VAE as a :class:`~vatools.plugins.universe.codec.PatchPCACodec`-compatible codec."""
+    """Wan2.2 VAE as a :class:`~vatools.plugins.universe.codec.PatchPCACodec`-compatible codec.
 
-    def __init__(self, root, device: str = "cpu", dtype=torch.float32):
+    Causal: the first latent frame encodes the first frame and each further one 4 frames, so a clip's first
+    latents depend only on its first frames. UNIVERSE therefore encodes history + future as one clip for its
+    targets and decodes the clean history latents with the generated ones (``causal = True``). Frames of
+    another size are resized (bilinear) to ``image_hw`` first, a multiple of the VAE's stride.
+    """
+
+    causal = True
+
+    def __init__(self, root, device: str = "cpu", dtype=torch.float32, image_hw: tuple[int, int] | None = None):
         _require()
         from diffusers import AutoencoderKLWan
 
@@ -48,10 +56,17 @@ class Wan22Codec:
         self.std = torch.tensor(std, dtype=torch.float32).view(shape)
         self.channels = cfg.z_dim
         self.device, self.dtype = device, dtype
+        self.image_hw = image_hw
 
     @torch.no_grad()
     def encode(self, clips: np.ndarray, latent_frames: int | None = None) -> torch.Tensor:
         """uint8 ``(B, T, H, W, 3)`` -> normalised ``(B, z_dim, 1 + (T - 1) / 4, H / 16, W / 16)``."""
+        if self.image_hw is not None and tuple(clips.shape[2:4]) != tuple(self.image_hw):
+            import cv2
+
+            h, w = self.image_hw
+            clips = np.stack([np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR) for f in clip])
+                              for clip in clips])
         x = torch.from_numpy(np.ascontiguousarray(clips)).permute(0, 4, 1, 2, 3).float() / 127.5 - 1.0
         z = self.vae.encode(x.to(self.device, self.dtype)).latent_dist.mode().float().cpu()
         if latent_frames is not None and z.shape[2] != latent_frames:
@@ -68,13 +83,14 @@ class Wan22Codec:
 class UMT5TextEncoder:
     """umT5 encoder outputs, cut to the prompt length and zero-padded to ``text_len``."""
 
-    def __init__(self, root, text_len: int = 512, device: str = "cpu"):
+    def __init__(self, root, text_len: int = 512, device: str = "cpu", dtype=torch.float32):
         _require()
         from transformers import AutoTokenizer, UMT5EncoderModel
 
         root = str(Path(root))
         self.tokenizer = AutoTokenizer.from_pretrained(root, subfolder="tokenizer", local_files_only=True)
-        self.model = UMT5EncoderModel.from_pretrained(root, subfolder="text_encoder", local_files_only=True)
+        self.model = UMT5EncoderModel.from_pretrained(root, subfolder="text_encoder", local_files_only=True,
+                                                      torch_dtype=dtype)
         self.model = self.model.to(device).eval()
         self.text_len, self.device = text_len, device
 
@@ -152,17 +168,18 @@ def map_wan_state(wan_state: dict, cfg, backbones: int = 1) -> tuple[dict, list[
     return out, unused
 
 
-def load_wan_transformer(dit, root=None, state: dict | None = None) -> list[str]:
+def load_wan_transformer(dit, root=None, state: dict | None = None, dtype=None) -> list[str]:
     """Load Wan2.2 transformer weights into ``dit``.
 
-    From a local diffusers folder's ``transformer/`` or a state dict; returns the UniverseDiT parameters that
-    stay as initialised (the trajectory-side modules).
+    From a local diffusers folder's ``transformer/`` (read in ``dtype``, default the DiT's: bf16 weights are
+    never expanded to a float32 copy) or a state dict; returns the UniverseDiT parameters that stay as
+    initialised (the trajectory-side modules).
     """
     if state is None:
         _require()
         from diffusers import WanTransformer3DModel
-        state = WanTransformer3DModel.from_pretrained(str(Path(root)), subfolder="transformer",
-                                                      local_files_only=True).state_dict()
+        state = WanTransformer3DModel.from_pretrained(str(Path(root)), subfolder="transformer", local_files_only=True,
+                                                      torch_dtype=dtype or dit.dtype).state_dict()
     mapped = wan_transformer_state(state, dit.cfg, backbones=len(dit.backbones))
     own = dit.state_dict()
     bad = [k for k, v in mapped.items() if k not in own or own[k].shape != v.shape]
@@ -171,3 +188,25 @@ def load_wan_transformer(dit, root=None, state: dict | None = None) -> list[str]
                          f"patch, text_dim): first mismatches {bad[:3]}")
     dit.load_state_dict(mapped, strict=False)
     return sorted(set(own) - set(mapped))
+
+
+def wan_config(root, **overrides):
+    """The :class:`~.config.UniverseConfig` of a diffusers Wan2.2 folder.
+
+    The ``wan22-5b`` preset with the transformer's geometry (``transformer/config.json``) and Wan's velocity
+    convention; ``overrides`` replace fields.
+    """
+    import json
+
+    from .config import UniverseConfig
+
+    path = Path(root) / "transformer" / "config.json"
+    try:
+        t = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a diffusers WanTransformer3DModel config ({exc})") from None
+    geometry = {"dim": t["num_attention_heads"] * t["attention_head_dim"], "heads": t["num_attention_heads"],
+                "layers": t["num_layers"], "ffn": t["ffn_dim"], "latent_channels": t["in_channels"],
+                "text_dim": t["text_dim"], "freq_dim": t["freq_dim"], "patch": t["patch_size"][-1],
+                "eps": t.get("eps", 1e-6), "velocity": "wan"}
+    return UniverseConfig.preset("wan22-5b", **{**geometry, **overrides})
