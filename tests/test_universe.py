@@ -285,3 +285,30 @@ def test_train_ablations_and_the_full_mask_refusal(tmp_path, synthetic_samples, 
     assert "future_frames 3 is not a multiple of fut_latent_frames 2" in capsys.readouterr().err
     with pytest.raises(SystemExit):                                                         # argparse choices
         main(["train", "universe", "--config", "tiny-test", "--variant", "nope"])
+
+
+def test_release_loss_weight():
+    # DiffSynth's training grid (1000 shifted sigmas, t = 1000 sigma), weight exp(-2 ((t - 500) / 1000)^2)
+    # minus its minimum, mean 1: largest at t = 500, ~0 at the grid's ends; a flow time takes its nearest
+    # grid timestep
+    shift = 5.0
+    sig = flow.shifted_sigma(torch.linspace(1.0, 0.003 / 1.002, 1000, dtype=torch.float64), shift)
+    t = 1000 * sig
+    y = torch.exp(-2 * ((t - 500) / 1000) ** 2)
+    y = (y - y.min()) * (1000 / (y - y.min()).sum())
+    assert abs(float(y.mean()) - 1.0) < 1e-9
+    j = int((t - 500).abs().argmin())
+    w = flow.release_loss_weight(torch.tensor([1 - float(sig[j]), 0.0]), shift)
+    assert w[0] == pytest.approx(float(y[j]), rel=1e-6) and w[0] == pytest.approx(float(y.max()), rel=1e-3)
+    assert w[1] == pytest.approx(float(y[0]), abs=1e-6) and w[1] < 1e-6          # p = 0: t = 1000, the minimum
+
+
+def test_release_loss_weight_scales_each_sample(samples):
+    m = perturbed()
+    cond = m.condition(samples)
+    y0, valid, fut = m.targets(samples, cond)
+    uni = m.loss(cond, y0, valid, fut, generator=torch.Generator().manual_seed(1))
+    rel = m.loss(cond, y0, valid, fut, generator=torch.Generator().manual_seed(1), loss_weight="release")
+    assert uni["loss"] > 0 and not torch.isclose(uni["l_act"], rel["l_act"])
+    with pytest.raises(ValueError, match="loss_weight"):
+        m.loss(cond, y0, valid, fut, loss_weight="nope")

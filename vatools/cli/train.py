@@ -29,6 +29,8 @@ def add_parser(sub) -> None:
                           help="one DiT for both modalities or one per modality")
     ablation.add_argument("--lambda-vid", type=float, default=None, help="video loss weight (0: no co-training)")
     ablation.add_argument("--future-frames", type=int, default=None, help="future video frames (e.g. 4, 8, 12)")
+    p.add_argument("--loss-weight", choices=("uniform", "release"), default=None,
+                   help="per-sample timestep weight of the loss: none (default) or the UNIVERSE release's")
     p.set_defaults(func=run)
 
 
@@ -51,7 +53,7 @@ def run(args) -> int:
         loader = open_dataset("folder", root=args.data, split=args.split)
     samples = list(loader)
     overrides = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
-                                   ("accum", args.accum)) if v is not None}
+                                   ("accum", args.accum), ("loss_weight", args.loss_weight)) if v is not None}
     started = time.perf_counter()
     record = factory.train(config, samples, args.out, resume=args.resume, **overrides)
     print(f"trained {args.model} {args.config!r} on {len(samples)} {args.split} samples in "

@@ -52,3 +52,21 @@ def sample_p(n: int, shift: float, generator: torch.Generator | None = None) -> 
 def euler_step(y: torch.Tensor, v: torch.Tensor, p: float, p_next: float) -> torch.Tensor:
     """One Euler step of ``y`` from flow time ``p`` to ``p_next`` along velocity ``v``."""
     return y + (p_next - p) * v
+
+
+def release_loss_weight(p: torch.Tensor, shift: float, grid_steps: int = 1000) -> torch.Tensor:
+    """The UNIVERSE release's per-sample loss weight (DiffSynth ``FlowMatchScheduler.training_weight``).
+
+    On its training grid (``grid_steps`` shifted sigmas from 1 to 0.003 / 1.002, timesteps ``1000 sigma``) the
+    weight is ``exp(-2 ((t - N/2) / N)^2)`` with ``N = grid_steps``, minus its minimum, scaled to mean 1; a
+    flow time ``p`` takes the weight of the nearest grid timestep, as the release's ``argmin`` lookup does.
+    """
+    sigma_min = 0.003 / 1.002
+    sigmas = shifted_sigma(torch.linspace(1.0, sigma_min, grid_steps, dtype=torch.float64), shift)
+    t_grid = 1000.0 * sigmas
+    y = torch.exp(-2 * ((t_grid - grid_steps / 2) / grid_steps) ** 2)
+    y = y - y.min()
+    weights = y * (grid_steps / y.sum())
+    t = 1000.0 * (1.0 - p.double().cpu())
+    nearest = (t_grid[None, :] - t[:, None]).abs().argmin(1)
+    return weights[nearest].float()

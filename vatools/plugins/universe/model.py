@@ -120,13 +120,19 @@ class Universe(nn.Module):
         return y0, valid, fut
 
     # ------------------------------------------------------------------------------------ training
-    def loss(self, cond: Conditioning, y0_a, valid, y0_v=None, generator=None) -> dict:
+    def loss(self, cond: Conditioning, y0_a, valid, y0_v=None, generator=None, loss_weight: str = "uniform") -> dict:
         """``L = L_act + lambda_vid L_vid`` at one flow time per sample (shared by V and A).
 
         ``generator`` is a CPU generator: draws are made there and moved to the model's device.
+        ``loss_weight="release"`` weights each sample by the release's timestep weight
+        (:func:`.flow.release_loss_weight`), ``"uniform"`` does not.
         """
+        if loss_weight not in ("uniform", "release"):
+            raise ValueError(f"loss_weight must be 'uniform' or 'release', got {loss_weight!r}")
         B, dev = y0_a.shape[0], self.device
         p = flow.sample_p(B, self.cfg.shift, generator).to(dev)
+        w = (flow.release_loss_weight(p, self.cfg.shift).to(dev) if loss_weight == "release"
+             else torch.ones(B, device=dev))
         text = self.text_encoder.encode(cond.texts).to(self.device)
         eps_a = torch.randn(y0_a.shape, generator=generator).to(dev)
         ya = flow.noisy(y0_a, eps_a, p)
@@ -140,11 +146,12 @@ class Universe(nn.Module):
         out = self.dit.forward_groups(groups, p, text_emb=text)
         sign = -1.0 if self.cfg.velocity == "wan" else 1.0      # Wan's network predicts eps - x0 = -v
         err = (out["A"].float() - sign * flow.target(y0_a, eps_a)).pow(2).mean(-1)
-        l_act = (err * valid).sum() / valid.sum().clamp_min(1)
+        l_act = (err * valid * w[:, None]).sum() / valid.sum().clamp_min(1)
         total = l_act
         l_vid = torch.zeros((), device=dev)
         if use_video:
-            l_vid = (out["V"].float() - sign * flow.target(y0_v, eps_v)).pow(2).mean()
+            sq = (out["V"].float() - sign * flow.target(y0_v, eps_v)).pow(2)
+            l_vid = sq.mean() if loss_weight == "uniform" else (sq.flatten(1).mean(1) * w).mean()
             total = l_act + self.cfg.lambda_vid * l_vid
         return {"loss": total, "l_act": l_act.detach(), "l_vid": l_vid.detach()}
 

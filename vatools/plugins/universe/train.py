@@ -46,6 +46,7 @@ class TrainConfig:
     seed: int = 0
     save_every: int = 200
     codec_frames: int = 256
+    loss_weight: str = "uniform"      # or "release": the release's bell-shaped timestep weight
 
 
 #: per model preset; the paper's recipe unless a preset needs another to train in minutes on a CPU
@@ -163,7 +164,7 @@ def train(model_config: UniverseConfig | str, samples, out, *, train_config: Tra
             idx = torch.randint(0, n, (tc.batch_size,), generator=gen)
             cond, y0, valid, fut = data.batch(idx)
             with torch.autocast(device.split(":")[0], dtype=torch.bfloat16, enabled=use_bf16):
-                parts = model.loss(cond, y0, valid, fut, generator=gen)
+                parts = model.loss(cond, y0, valid, fut, generator=gen, loss_weight=tc.loss_weight)
             (parts["loss"] / tc.accum).backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
