@@ -238,3 +238,106 @@ def test_wan_velocity_convention_flips_the_euler_step():
     a = paper.sample(cond, "trajectory", steps=1, noise={"A": y0})["A"]
     b = wan.sample(cond, "trajectory", steps=1, noise={"A": y0})["A"]
     torch.testing.assert_close(a - y0, -(b - y0))
+
+
+def _release_state(dit, cfg):
+    """A checkpoint in the UNIVERSE release's layout (DiffSynth ``WanModel`` names under ``dit.``, with a
+    ``pipe.`` prefix on some keys as its trainer writes them), built from ``dit``'s tensors by the inverse rules."""
+    p, c = cfg.patch, cfg.latent_channels
+    inv_block = {"q": "self_attn.q", "k": "self_attn.k", "v": "self_attn.v", "o": "self_attn.o",
+                 "norm_q": "self_attn.norm_q", "norm_k": "self_attn.norm_k", "cq": "cross_attn.q",
+                 "ck": "cross_attn.k", "cv": "cross_attn.v", "co": "cross_attn.o", "norm_cq": "cross_attn.norm_q",
+                 "norm_ck": "cross_attn.norm_k", "norm3": "norm3", "ffn.0": "ffn.0", "ffn.2": "ffn.2"}
+    out = {}
+    for key, v in dit.state_dict().items():
+        if key.startswith(("trajectory_encoder.", "trajectory_head.")):
+            out[key] = v.clone()
+        elif key.startswith("backbones.0.blocks."):
+            _, _, _, i, rest = key.split(".", 4)
+            if rest == "modulation":
+                out[f"dit.blocks.{i}.modulation"] = v.clone()
+            else:
+                sub, _, leaf = rest.rpartition(".")
+                out[f"pipe.dit.blocks.{i}.{inv_block[sub]}.{leaf}"] = v.clone()
+        elif key.startswith("backbones.0."):
+            out["dit." + key[len("backbones.0."):]] = v.clone()
+        elif key.startswith("text_proj."):
+            out["dit.text_embedding." + key[len("text_proj."):]] = v.clone()
+        elif key == "video_in.weight":
+            out["dit.patch_embedding.weight"] = v.reshape(v.shape[0], c, 1, p, p).clone()
+        elif key == "video_in.bias":
+            out["dit.patch_embedding.bias"] = v.clone()
+        elif key == "video_head_mod":
+            out["dit.head.modulation"] = v.clone()
+        elif key == "video_out.weight":
+            out["dit.head.head.weight"] = v.reshape(c, p, p, -1).permute(1, 2, 0, 3).reshape(c * p * p, -1).clone()
+        elif key == "video_out.bias":
+            out["dit.head.head.bias"] = v.reshape(c, p, p).permute(1, 2, 0).reshape(-1).clone()
+        else:
+            raise AssertionError(f"no release name for {key}")
+    out["vae.decoder.conv_in.weight"] = torch.zeros(1)   # pipeline parts the DiT does not hold
+    return out
+
+
+def test_release_checkpoint_keys_all_land(tmp_path, wan_root):
+    from safetensors.torch import save_file
+
+    from vatools.plugins.universe import UniverseModel
+    from vatools.plugins.universe.dit import UniverseDiT
+    from vatools.plugins.universe.release import load_release_state
+    from vatools.plugins.universe.wan22 import wan_config
+
+    cfg = wan_config(wan_root, trajectory_modules="release", **TINY)
+    torch.manual_seed(1)
+    source = UniverseDiT(cfg).perturb(0.1)
+    state = _release_state(source, cfg)
+    # the release's modules: 256-wide SiLU MLPs with an affine LayerNorm; the head without time modulation
+    assert tuple(state["trajectory_encoder.traj_proj.0.weight"].shape) == (256, 3)
+    assert tuple(state["trajectory_head.proj.2.weight"].shape) == (3, cfg.dim)
+    target = UniverseDiT(cfg)
+    report = load_release_state(target, state)
+    assert report.unexpected == [] and report.missing == []
+    assert report.skipped == ["vae.decoder.conv_in.weight"]
+    assert len(report.mapped) == len(state) - 1
+    for k, v in source.state_dict().items():
+        assert torch.equal(target.state_dict()[k], v), k
+    # a checkpoint with a key the model has no place for is refused, naming it
+    with pytest.raises(ValueError, match="unexpected"):
+        load_release_state(UniverseDiT(cfg), {**state, "dit.blocks.0.extra.weight": torch.zeros(1)})
+    with pytest.raises(ValueError, match="trajectory_modules='release'"):
+        load_release_state(UniverseDiT(wan_config(wan_root, **TINY)), state)
+    # end to end: the checkpoint file on the tiny Wan folder's VAE and umT5
+    path = tmp_path / "universe_release.safetensors"
+    save_file({k: v.contiguous() for k, v in state.items()}, str(path))
+    m = UniverseModel.from_release(path, wan_root, device="cpu", dtype="fp32", config_overrides=TINY)
+    assert m.config.steps == 3 and m.config.velocity == "wan" and m.checkpoint_sha256
+    preds = m.predict(_wan_samples(), "trajectory")
+    assert preds[0].trajectory.shape == (8, 3) and np.isfinite(preds[0].trajectory).all()
+    joint = m.predict(_wan_samples(), "joint")
+    np.testing.assert_array_equal(preds[0].trajectory, joint[0].trajectory)
+
+
+def test_release_waypoint_ranges():
+    # the release's norm_trajectory: x in [-1.57, 65.17] m, y in [-19.68, 22.32] m, heading in [-1.67, 1.86]
+    # rad onto [-1, 1]; e.g. (31.8, 1.32, 0.095) is the middle -> (0, 0, 0)
+    from vatools.plugins.universe import Universe, UniverseConfig
+
+    m = Universe(UniverseConfig.preset("tiny-test", trajectory_modules="release"))
+    mid = torch.tensor([[[-1.57 + 33.37, -19.68 + 21.0, -1.67 + 1.765]]])
+    torch.testing.assert_close(m.normalise(mid, None), torch.zeros(1, 1, 3), atol=1e-6, rtol=0)
+    ends = torch.tensor([[[-1.57, -19.68, -1.67], [65.17, 22.32, 1.86]]])
+    torch.testing.assert_close(m.normalise(ends, None), torch.tensor([[[-1.0] * 3, [1.0] * 3]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(m.denormalise(m.normalise(ends, None), None), ends)
+
+
+def test_release_prompt():
+    from vatools.plugins.universe.codec import release_prompt
+    from vatools.schema import Sample
+
+    s = Sample(token="t", dataset="x", scene="s", timestamp_us=0, trajectory=np.zeros((8, 3)),
+               trajectory_valid=np.ones(8, bool), ego_velocity=np.array([6.0, 8.0]), command="left")
+    assert release_prompt(s) == (
+        "A high-quality, photorealistic dashboard camera view of autonomous driving. Based on the past 2 seconds "
+        "video showing turning left with controlled steering, predict and generate the next 4 seconds of realistic "
+        "driving continuation, following command: turn left. Keep temporal consistency, realistic physics, and "
+        "smooth motion, moving at moderate speed. [Technical: speed 10.00m/s]")

@@ -98,25 +98,35 @@ class UniverseModel:
         (:func:`.wan22.wan_config`, ``config_overrides`` replace fields); the preset wants 5 history frames
         (``--dataset-option history=5``).
         """
-        from .wan22 import UMT5TextEncoder, Wan22Codec, load_wan_transformer, wan_config
+        from .wan22 import load_wan_transformer
 
-        place, torch_dtype = resolve_device(device), DTYPES.get(dtype)
-        if torch_dtype is None:
-            raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
-        cfg = wan_config(root, **(config_overrides or {}))
-        codec = Wan22Codec(root, device=str(place), image_hw=cfg.image_hw)
-        text = UMT5TextEncoder(root, text_len=cfg.text_len, device=str(place), dtype=torch_dtype)
-        previous = torch.get_default_dtype()
-        torch.set_default_dtype(torch_dtype)                 # the DiT is created in dtype, never in float32
-        try:
-            net = Universe(cfg, codec=codec, text_encoder=text)
-        finally:
-            torch.set_default_dtype(previous)
+        net, torch_dtype = _assemble(root, device, dtype, config_overrides)
         load_wan_transformer(net.dit, root, dtype=torch_dtype)
-        with torch.no_grad():
-            net.dit.modality[0].zero_()                      # C_vid and V: Wan has no modality embedding
-            net.dit.modality[2].zero_()
+        if net.dit.modality is not None:
+            with torch.no_grad():
+                net.dit.modality[0].zero_()                  # C_vid and V: Wan has no modality embedding
+                net.dit.modality[2].zero_()
         return cls(model=net, device=device, dtype=dtype, **options)
+
+    @classmethod
+    def from_release(cls, checkpoint, wan_root, *, device: str = "auto", dtype: str = "bf16",
+                     config_overrides: dict | None = None, **options) -> UniverseModel:
+        """The authors' released UNIVERSE checkpoint (``.safetensors``) on the Wan2.2 folder's VAE and umT5.
+
+        The model takes the release's trajectory encoder, head and waypoint ranges
+        (``trajectory_modules="release"``), Wan's velocity convention and the release's 3 inference steps;
+        every checkpoint key must find its place (:mod:`.release`; ``self.release_report`` lists them).
+        """
+        from .release import load_release_state, read_release_checkpoint
+
+        overrides = {"trajectory_modules": "release", "steps": 3, **(config_overrides or {})}
+        net, _ = _assemble(wan_root, device, dtype, overrides)
+        report = load_release_state(net.dit, read_release_checkpoint(checkpoint))
+        model = cls(model=net, device=device, dtype=dtype, **options)
+        model.checkpoint, model.release_report = str(checkpoint), report
+        from vatools.results import file_sha256
+        model.checkpoint_sha256 = file_sha256(checkpoint)
+        return model
 
     @property
     def config(self) -> UniverseConfig:
@@ -161,3 +171,21 @@ class UniverseModel:
                                       dt_s=cond.dt_s, video=None if video is None else video[j], mode=mode,
                                       meta={"steps": steps, "seed": seed}))
         return out
+
+
+def _assemble(root, device: str, dtype: str, config_overrides: dict | None):
+    """A :class:`Universe` on a Wan2.2 folder's VAE and umT5, its DiT created in ``dtype`` (weights not loaded)."""
+    from .wan22 import UMT5TextEncoder, Wan22Codec, wan_config
+
+    place, torch_dtype = resolve_device(device), DTYPES.get(dtype)
+    if torch_dtype is None:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    cfg = wan_config(root, **(config_overrides or {}))
+    codec = Wan22Codec(root, device=str(place), image_hw=cfg.image_hw)
+    text = UMT5TextEncoder(root, text_len=cfg.text_len, device=str(place), dtype=torch_dtype)
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch_dtype)                     # the DiT is created in dtype, never in float32
+    try:
+        return Universe(cfg, codec=codec, text_encoder=text), torch_dtype
+    finally:
+        torch.set_default_dtype(previous)

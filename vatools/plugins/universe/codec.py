@@ -121,3 +121,26 @@ def instruction_text(sample) -> str:
     if sample.instruction:
         parts.append(sample.instruction)
     return " ".join(parts)
+
+
+_RELEASE_COMMANDS = {"left": "turn left", "straight": "go straight", "right": "turn right"}
+
+
+def release_prompt(sample) -> str:
+    """The UNIVERSE release's prompt of a sample.
+
+    ``_build_prompt_fixed(command, speed)`` as published in its successor DriveVA's ``navsim_dataset.py``: the
+    command and a speed band (< 5, < 15 m/s, faster) in a fixed sentence, and the speed to two decimals.
+    """
+    cmd = _RELEASE_COMMANDS.get(sample.command, "unknown")
+    speed = float(np.hypot(*sample.ego_velocity[:2]))
+    band = "at low speed" if speed < 5.0 else "at moderate speed" if speed < 15.0 else "at highway speed"
+    trend = {"turn left": "turning left with controlled steering",
+             "turn right": "turning right with controlled steering"}.get(cmd, "driving straight ahead with stable lane "
+                                                                          "keeping")
+    return ("A high-quality, photorealistic dashboard camera view of autonomous driving. "
+            f"Based on the past 2 seconds video showing {trend}, "
+            "predict and generate the next 4 seconds of realistic driving continuation, "
+            f"following command: {cmd}. "
+            f"Keep temporal consistency, realistic physics, and smooth motion, moving {band}. "
+            f"[Technical: speed {speed:.2f}m/s]")

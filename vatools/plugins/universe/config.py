@@ -21,6 +21,8 @@ MASKS = ("mdvm", "va_open", "full")
 VARIANTS = ("shared", "two_dit")
 #: what the network predicts: the paper's ``v = y0 - eps``, or Wan's ``eps - x0`` (a Wan-initialised DiT)
 VELOCITIES = ("paper", "wan")
+#: the trajectory-side modules and waypoint normalisation: vatools' own, or the UNIVERSE release's
+TRAJECTORY_MODULES = ("vatools", "release")
 #: the largest value each size field may take (the Wan2.2-5B geometry is well inside): a config from a file
 #: is checked against these before anything is allocated
 BOUNDS = {"dim": 8192, "heads": 128, "layers": 128, "ffn": 65536, "latent_channels": 256, "patch": 16,
@@ -55,6 +57,7 @@ class UniverseConfig:
     shift: float = 5.0
     clamp_trajectory: bool = False
     velocity: str = "paper"
+    trajectory_modules: str = "vatools"
     # trajectory tokens are waypoints relative to a constant-velocity rollout, divided by these scales
     traj_scale: tuple[float, float, float] = (4.0, 2.0, 0.3)
     freq_dim: int = 256
@@ -75,6 +78,8 @@ class UniverseConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.velocity not in VELOCITIES:
             raise ValueError(f"velocity must be one of {VELOCITIES}, got {self.velocity!r}")
+        if self.trajectory_modules not in TRAJECTORY_MODULES:
+            raise ValueError(f"trajectory_modules must be one of {TRAJECTORY_MODULES}, got {self.trajectory_modules!r}")
         if self.dim % self.heads:
             raise ValueError(f"dim {self.dim} is not a multiple of heads {self.heads}")
         if self.future_frames % self.fut_latent_frames:      # each latent frame decodes to the same frame count

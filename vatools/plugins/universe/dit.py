@@ -150,6 +150,36 @@ class Backbone(nn.Module):
         return e, self.time_projection(e).unflatten(1, (6, -1))
 
 
+class ReleaseTrajectoryEncoder(nn.Module):
+    """The UNIVERSE release's ``TrajectoryEncoder``.
+
+    256-wide SiLU MLPs for waypoints and velocity, and one affine LayerNorm over the resulting tokens (per
+    token, so normalising the velocity and waypoint tokens apart equals the release's concatenation).
+    """
+
+    def __init__(self, dim: int, hidden: int = 256):
+        super().__init__()
+        self.traj_proj = nn.Sequential(nn.Linear(3, hidden), nn.SiLU(), nn.Linear(hidden, dim))
+        self.vel_proj = nn.Sequential(nn.Linear(2, hidden), nn.SiLU(), nn.Linear(hidden, dim))
+        self.norm = nn.LayerNorm(dim)
+
+
+class ReleaseTrajectoryHead(nn.Module):
+    """The UNIVERSE release's ``TrajectoryHead``.
+
+    An affine LayerNorm then a SiLU MLP on the waypoint tokens' last hidden states (no time modulation).
+    """
+
+    def __init__(self, dim: int, out_dim: int = 3):
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.proj = nn.Sequential(nn.Linear(dim, dim), nn.SiLU(), nn.Linear(dim, out_dim))
+
+    def forward(self, x):
+        """Waypoint outputs of hidden states ``x``."""
+        return self.proj(self.norm(x.to(self.norm.weight.dtype)))
+
+
 class UniverseDiT(nn.Module):
     """The network. ``forward_groups`` / ``prefill`` are the two entry points the sampler uses."""
 
@@ -158,18 +188,26 @@ class UniverseDiT(nn.Module):
         self.cfg = cfg
         d, p, c = cfg.dim, cfg.patch, cfg.latent_channels
         self.video_in = nn.Linear(c * p * p, d)
-        self.vel_in = nn.Sequential(nn.Linear(2, d), nn.SiLU(), nn.Linear(d, d))
-        self.traj_in = nn.Sequential(nn.Linear(3, d), nn.SiLU(), nn.Linear(d, d))
+        self.release = cfg.trajectory_modules == "release"
+        if self.release:
+            self.trajectory_encoder = ReleaseTrajectoryEncoder(d)
+        else:
+            self.vel_in = nn.Sequential(nn.Linear(2, d), nn.SiLU(), nn.Linear(d, d))
+            self.traj_in = nn.Sequential(nn.Linear(3, d), nn.SiLU(), nn.Linear(d, d))
         self.text_proj = nn.Sequential(nn.Linear(cfg.text_dim, d), nn.GELU(approximate="tanh"), nn.Linear(d, d))
-        self.modality = nn.Parameter(torch.randn(4, d) * 0.02)      # C_vid, C_vel, V, A
+        # C_vid, C_vel, V, A; the release has none
+        self.modality = None if self.release else nn.Parameter(torch.randn(4, d) * 0.02)
         n_backbones = 2 if cfg.variant == "two_dit" else 1
         self.backbones = nn.ModuleList(Backbone(cfg) for _ in range(n_backbones))
         self.video_norm = nn.LayerNorm(d, elementwise_affine=False, eps=cfg.eps)
         self.video_head_mod = nn.Parameter(torch.zeros(1, 2, d))
         self.video_out = nn.Linear(d, c * p * p)
-        self.traj_norm = nn.LayerNorm(d, elementwise_affine=False, eps=cfg.eps)
-        self.traj_head_mod = nn.Parameter(torch.zeros(1, 2, d))
-        self.traj_out = nn.Sequential(nn.Linear(d, d), nn.GELU(approximate="tanh"), nn.Linear(d, 3))
+        if self.release:
+            self.trajectory_head = ReleaseTrajectoryHead(d)
+        else:
+            self.traj_norm = nn.LayerNorm(d, elementwise_affine=False, eps=cfg.eps)
+            self.traj_head_mod = nn.Parameter(torch.zeros(1, 2, d))
+            self.traj_out = nn.Sequential(nn.Linear(d, d), nn.GELU(approximate="tanh"), nn.Linear(d, 3))
         self._init()
         # RoPE angles stay float64 (a buffer would be rounded by ``.to(torch.bfloat16)``); one copy per device
         self._angles_by_device = {torch.device("cpu"): self._positions()}
@@ -187,7 +225,7 @@ class UniverseDiT(nn.Module):
             nn.init.zeros_(bb.time_projection[1].weight)       # adaLN-Zero
             nn.init.zeros_(bb.time_projection[1].bias)
         nn.init.zeros_(self.video_out.weight)
-        nn.init.zeros_(self.traj_out[2].weight)
+        nn.init.zeros_(self.trajectory_head.proj[2].weight if self.release else self.traj_out[2].weight)
 
     @torch.no_grad()
     def perturb(self, std: float = 0.05, seed: int = 0) -> UniverseDiT:
@@ -249,16 +287,24 @@ class UniverseDiT(nn.Module):
 
     def embed_context(self, hist_latents, velocity):
         """Context tokens: patch-embedded history latents and the velocity token."""
-        vid = self.video_in(self.patchify(hist_latents.to(self.dtype))) + self.modality[0]
+        vid = self.video_in(self.patchify(hist_latents.to(self.dtype)))
+        if self.release:                      # the release adds no modality embedding
+            enc = self.trajectory_encoder
+            return torch.cat([vid, enc.norm(enc.vel_proj(velocity.to(self.dtype)))[:, None]], 1)
+        vid = vid + self.modality[0]
         vel = self.vel_in(velocity.to(self.dtype))[:, None] + self.modality[1]
         return torch.cat([vid, vel], 1)
 
     def embed_video(self, z):
         """Video tokens of noisy future latents ``z``."""
-        return self.video_in(self.patchify(z.to(self.dtype))) + self.modality[2]
+        v = self.video_in(self.patchify(z.to(self.dtype)))
+        return v if self.release else v + self.modality[2]
 
     def embed_traj(self, a):
         """Waypoint tokens of noisy actions ``a``."""
+        if self.release:
+            enc = self.trajectory_encoder
+            return enc.norm(enc.traj_proj(a.to(self.dtype)))
         return self.traj_in(a.to(self.dtype)) + self.modality[3]
 
     # ------------------------------------------------------------------------------------ core
@@ -370,6 +416,8 @@ class UniverseDiT(nn.Module):
             mod = self.video_head_mod + e[:, None]
             h = self.video_norm(x.float()) * (1 + mod[:, 1:2]) + mod[:, 0:1]
             return self.unpatchify(self.video_out(h.to(x.dtype)), self.cfg.fut_latent_frames)
+        if self.release:                      # the release's head reads the raw last hidden states
+            return self.trajectory_head(x)
         mod = self.traj_head_mod + e[:, None]
         h = self.traj_norm(x.float()) * (1 + mod[:, 1:2]) + mod[:, 0:1]
         return self.traj_out(h.to(x.dtype))

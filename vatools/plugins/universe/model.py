@@ -29,11 +29,13 @@ from torch import nn
 from vatools.schema import load_frame
 
 from . import flow
-from .codec import PatchPCACodec, ToyTextEncoder, instruction_text
+from .codec import PatchPCACodec, ToyTextEncoder, instruction_text, release_prompt
 from .config import UniverseConfig
 from .dit import UniverseDiT
 
 MODES = ("trajectory", "video", "joint")
+#: the release's waypoint ranges (x, y, heading): lower ends and widths
+RELEASE_RANGES = torch.tensor([[-1.57, -19.68, -1.67], [66.74, 42.0, 3.53]], dtype=torch.float32)
 
 
 @dataclass
@@ -93,7 +95,11 @@ class Universe(nn.Module):
         cv = torch.zeros(len(samples), cfg.traj_points, 3)
         cv[..., :2] = t[None, :, None] * vel[:, None, :]
         return Conditioning([s.token for s in samples], self.codec.encode(hist, cfg.hist_latent_frames).to(self.device),
-                            vel.to(self.device), [instruction_text(s) for s in samples], cv.to(self.device), dt)
+                            vel.to(self.device), [self.text_of(s) for s in samples], cv.to(self.device), dt)
+
+    def text_of(self, sample) -> str:
+        """The text condition: vatools' command text, or the release's prompt in release mode."""
+        return release_prompt(sample) if self.cfg.trajectory_modules == "release" else instruction_text(sample)
 
     def targets(self, samples, cond: Conditioning):
         """Normalised GT waypoints ``(B, K, 3)`` with validity, and future latents ``(B, C, Ff, h, w)``."""
@@ -106,7 +112,7 @@ class Universe(nn.Module):
             traj[i, :n] = torch.tensor(s.trajectory[:n], dtype=torch.float32)
             valid[i, :n] = torch.tensor(s.trajectory_valid[:n])
         traj, valid = traj.to(self.device), valid.to(self.device)
-        y0 = (traj - cond.cv) / self.traj_scale
+        y0 = self.normalise(traj, cond)
         fut = None
         if cfg.lambda_vid > 0:
             clips = np.stack([_future_clip(s.future_frames or s.history_frames[-1:], cfg.future_frames)
@@ -204,9 +210,28 @@ class Universe(nn.Module):
                     ys[g] = ys[g].clamp(-1, 1)
         return ys
 
+    def normalise(self, traj: torch.Tensor, cond: Conditioning) -> torch.Tensor:
+        """Ego-frame waypoints ``(B, K, 3)`` -> the network's trajectory space.
+
+        vatools: relative to the constant-velocity rollout, divided by ``traj_scale``; ``release``: the UNIVERSE
+        release's fixed ranges mapped onto [-1, 1] (x in [-1.57, 65.17] m, y in [-19.68, 22.32] m, heading in
+        [-1.67, 1.86] rad; ``WanVideoPipeline.norm_trajectory``).
+        """
+        if self.cfg.trajectory_modules == "release":
+            lo, span = RELEASE_RANGES.to(traj.device).unbind(0)
+            return 2 * (traj - lo) / span - 1
+        return (traj - cond.cv) / self.traj_scale
+
+    def denormalise(self, a: torch.Tensor, cond: Conditioning) -> torch.Tensor:
+        """Inverse of :meth:`normalise`."""
+        if self.cfg.trajectory_modules == "release":
+            lo, span = RELEASE_RANGES.to(a.device).unbind(0)
+            return (a + 1) / 2 * span + lo
+        return a * self.traj_scale + cond.cv
+
     def waypoints(self, cond: Conditioning, a: torch.Tensor) -> np.ndarray:
         """Normalised waypoints -> ego-frame ``(B, K, 3)``."""
-        return (a.float() * self.traj_scale + cond.cv).double().cpu().numpy()
+        return self.denormalise(a.float(), cond).double().cpu().numpy()
 
     def frames(self, v: torch.Tensor, size: tuple[int, int], cond: Conditioning | None = None) -> np.ndarray:
         """Decoded uint8 frames ``(B, F, H, W, 3)`` of video latents ``v`` at ``size = (W, H)``.
