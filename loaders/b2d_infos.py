@@ -37,12 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
-from vatools.errors import ConfigError, DatasetError
+from vatools.errors import DatasetError
 from vatools.frames import rotate_points
 from vatools.schema import AgentBoxes, Sample
 
 from .base import ON_ERROR, SampleIndex
 from .bench2drive import ROAD_OPTION
+from .common import choice
 from .mmdet3d_info import read_infos
 
 TRACKS = ("attr_labels", "ids")
@@ -106,10 +107,8 @@ class B2DInfoLoader(SampleIndex):
     def __init__(self, root, split: str | None = None, sample_interval: int = 5, future_frames: int = 6,
                  anchor_stride: int = 1, data_root=None, history: int = 4, tracks: str = "attr_labels",
                  on_error: str = "raise"):
-        if on_error not in ON_ERROR:
-            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
-        if tracks not in TRACKS:
-            raise ConfigError(f"tracks must be one of {TRACKS}, got {tracks!r}")
+        choice("on_error", on_error, ON_ERROR)
+        choice("tracks", tracks, TRACKS)
         self.tracks = tracks
         self.on_error = on_error
         self.interval, self.horizon, self.stride = int(sample_interval), int(future_frames), int(anchor_stride)

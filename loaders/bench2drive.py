@@ -32,12 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from vatools.errors import ConfigError, DatasetError
+from vatools.errors import DatasetError
 from vatools.frames import global_to_ego_poses
 from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, LoadFailure, SampleIndex
-from .common import numbers
+from .common import choice, numbers
 
 FLIP_Y = np.diag([1.0, -1.0, 1.0, 1.0])
 CV_TO_UE = np.array([[0.0, 0, 1, 0], [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
@@ -70,8 +70,7 @@ class Bench2DriveLoader(SampleIndex):
     name = "bench2drive"
 
     def __init__(self, root, clips=None, anchor_stride: int = STEP, on_error: str = "raise", verify: str = "exists"):
-        if on_error not in ON_ERROR:
-            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+        choice("on_error", on_error, ON_ERROR)
         root = Path(root)
         self.root = root / "v1" if (root / "v1").is_dir() else root
         self.on_error, self.verify, self.anchor_stride = on_error, verify, int(anchor_stride)

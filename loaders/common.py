@@ -16,10 +16,16 @@ import pickle
 
 import numpy as np
 
-from vatools.errors import DatasetError
+from vatools.errors import ConfigError, DatasetError
 from vatools.frames import yaw_from_quaternion
 
 yaw_zyx = yaw_from_quaternion
+
+
+def choice(name: str, value, allowed) -> None:
+    """Refuse a loader option outside ``allowed`` with a :class:`ConfigError` naming it."""
+    if value not in allowed:
+        raise ConfigError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
 
 
 def numbers(record, key: str, length: int, *, token: str | None, path=None, table: str = "record") -> np.ndarray:

@@ -37,6 +37,7 @@ from vatools.errors import ConfigError, DatasetError
 from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, SampleIndex
+from .common import choice
 
 FORMAT_NAME = "vatools-folder"
 FORMAT_VERSION = 1
@@ -175,10 +176,8 @@ class FolderLoader(SampleIndex):
 
     def __init__(self, root, split: str | None = None, on_error: str = "raise", verify: str = "header"):
         self.root = Path(root)
-        if on_error not in ON_ERROR:
-            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
-        if verify not in VERIFY:
-            raise ConfigError(f"verify must be one of {VERIFY}, got {verify!r}")
+        choice("on_error", on_error, ON_ERROR)
+        choice("verify", verify, VERIFY)
         self.on_error = on_error
         self.verify = verify
         manifest = self.root / MANIFEST

@@ -42,7 +42,7 @@ from vatools.frames import compose, global_to_ego_poses
 from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, SampleIndex
-from .common import load_pickle, numbers, on_grid, quaternion, transform, yaw_pyquaternion
+from .common import choice, load_pickle, numbers, on_grid, quaternion, transform, yaw_pyquaternion
 from .navsim_cache import MetricCache
 from .pdms_scene_file import read_scene_file
 
@@ -94,8 +94,7 @@ class NavsimLoader(SampleIndex):
                  frame_interval: int = 1, has_route: bool = True, maps_dir=None, scene_cache=None,
                  metric_cache=None, on_error: str = "raise",
                  verify: str = "exists", image_size=(1920, 1080), gap_tolerance_s: float = 0.1):
-        if on_error not in ON_ERROR:
-            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+        choice("on_error", on_error, ON_ERROR)
         if future < TRAJECTORY_POSES:
             raise ConfigError(f"future must be >= {TRAJECTORY_POSES} frames (the 4 s GT trajectory)")
         self.root, self.split = Path(root), split

@@ -47,7 +47,7 @@ from vatools.frames import global_to_ego_poses, rotate_points
 from vatools.schema import AgentBoxes, Camera, Sample
 
 from .base import ON_ERROR, LoadFailure, SampleIndex
-from .common import command_from_future, numbers, on_grid, quaternion, transform, yaw_zyx
+from .common import choice, command_from_future, numbers, on_grid, quaternion, transform, yaw_zyx
 
 TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
           "sample_annotation", "sample_data", "scene", "sensor", "visibility")
@@ -120,8 +120,7 @@ class NuScenesLoader(SampleIndex):
     def __init__(self, root, version: str = "v1.0-mini", split=None, history: int = 4, horizon: int = 8,
                  command: str | None = None, on_error: str = "raise", verify: str = "exists",
                  gap_tolerance_s: float = 0.15, pose_channel: str | None = None, reference: str = "rear_axle"):
-        if on_error not in ON_ERROR:
-            raise ConfigError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+        choice("on_error", on_error, ON_ERROR)
         if verify not in ("exists", "none"):
             raise ConfigError(f"verify must be 'exists' or 'none', got {verify!r}")
         if command not in (None, "gt_future"):
@@ -134,8 +133,7 @@ class NuScenesLoader(SampleIndex):
         if pose_channel is not None and pose_channel not in POSE_CHANNELS:
             raise ConfigError(f"pose_channel must be None or one of {POSE_CHANNELS}, got {pose_channel!r}")
         self.pose_channels = POSE_CHANNELS if pose_channel is None else (pose_channel,)
-        if reference not in REFERENCES:
-            raise ConfigError(f"reference must be one of {REFERENCES}, got {reference!r}")
+        choice("reference", reference, REFERENCES)
         self.reference = reference
         self.tables = self._read_tables()
         if isinstance(split, str):

@@ -124,7 +124,7 @@ class UniverseModel:
         report = load_release_state(net.dit, read_release_checkpoint(checkpoint))
         model = cls(model=net, device=device, dtype=dtype, **options)
         model.checkpoint, model.release_report = str(checkpoint), report
-        from vatools.results import file_sha256
+        from .checkpoint import file_sha256
         model.checkpoint_sha256 = file_sha256(checkpoint)
         return model
 
