@@ -2,9 +2,11 @@
 
 Frames and units: inputs are in the anchor's ego frame, x forward, y left, metres, yaw counter-clockwise in
 radians. ``pred_xy`` and ``gt_xy`` are ``(N, T, 2)`` at times ``dt_s * k``, k = 1..T; ``gt_valid (N, T)``
-marks steps that exist. Agents (``Agents`` or any mapping with these keys): ``xy (N, A, T+1, 2)`` box
-centres with index 0 = now, ``yaw (N, A, T+1)``, ``size (N, A, 2)`` = (length, width), ``category (N, A)``
-nuScenes names (``""`` for padding slots that are never valid), ``valid (N, A, T+1)``.
+marks steps that exist; ``gt_times_s (N, T)``, optional, the real time of each GT step in seconds after the
+anchor (read only by ``time_base="timestamps"`` protocols). Agents (``Agents`` or any mapping with these
+keys): ``xy (N, A, T+1, 2)`` box centres with index 0 = now, ``yaw (N, A, T+1)``, ``size (N, A, 2)`` =
+(length, width), ``category (N, A)`` nuScenes names (``""`` for padding slots that are never valid),
+``valid (N, A, T+1)``.
 
 Every choice a published number depends on is a field of :class:`PlanningConventions`, which is written
 into every result. Presets (JSON files in ``protocols/planning/``):
