@@ -341,3 +341,14 @@ def test_release_prompt():
         "video showing turning left with controlled steering, predict and generate the next 4 seconds of realistic "
         "driving continuation, following command: turn left. Keep temporal consistency, realistic physics, and "
         "smooth motion, moving at moderate speed. [Technical: speed 10.00m/s]")
+
+
+def test_model_options_reach_from_wan_and_from_release(wan_root, tmp_path):
+    # what `vatools evaluate --model universe --model-option wan_root=... --model-option release_checkpoint=...`
+    # builds: the same model as the classmethods
+    from vatools.plugins.universe import UniverseModel
+
+    m = UniverseModel(wan_root=wan_root, device="cpu", dtype="fp32", steps=2, **TINY)
+    assert m.config.velocity == "wan" and m.steps == 2 and m.model.codec.causal
+    with pytest.raises(ValueError, match="needs wan_root"):
+        UniverseModel(release_checkpoint=tmp_path / "x.safetensors")

@@ -42,7 +42,8 @@ class UniverseModel:
     ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"auto"`` = CUDA when available) and ``dtype``
     (``"fp32"``, ``"bf16"``: the DiT's weights and activations) place the model; ``vatools evaluate --model
     universe --device cuda`` passes the CLI's device. A model trained with ``mask="full"`` refuses
-    trajectory-only inference unless ``force_trajectory_only``.
+    trajectory-only inference unless ``force_trajectory_only``. ``wan_root`` (and ``release_checkpoint``) build
+    the model with :meth:`from_wan` (:meth:`from_release`), for ``--model-option``.
     """
 
     name = "universe"
@@ -50,9 +51,19 @@ class UniverseModel:
 
     def __init__(self, config: UniverseConfig | str | None = None, *, checkpoint=None, steps: int | None = None,
                  seed: int = 0, batch_size: int = 32, device: str = "cpu", dtype: str = "fp32",
-                 force_trajectory_only: bool = False, model: Universe | None = None, **overrides):
+                 force_trajectory_only: bool = False, model: Universe | None = None, wan_root=None,
+                 release_checkpoint=None, **overrides):
         from .checkpoint import SHIPPED, load_checkpoint, shipped_checkpoint
 
+        if release_checkpoint is not None and wan_root is None:
+            raise ValueError("release_checkpoint needs wan_root (the Wan2.2 folder with its VAE and umT5)")
+        if wan_root is not None:                  # the CLI's way to from_wan / from_release
+            common = dict(device=device, dtype=dtype, steps=steps, seed=seed, batch_size=batch_size,
+                          force_trajectory_only=force_trajectory_only, config_overrides=overrides or None)
+            built = (UniverseModel.from_release(release_checkpoint, wan_root, **common) if release_checkpoint
+                     else UniverseModel.from_wan(wan_root, **common))
+            self.__dict__.update(built.__dict__)
+            return
         self.checkpoint_sha256 = None
         if checkpoint is None and config is None and model is None:
             checkpoint = "demo"
