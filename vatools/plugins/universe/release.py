@@ -22,6 +22,8 @@ from pathlib import Path
 
 import torch
 
+from .wan22 import video_out_from_wan
+
 KNOWN_PREFIXES = ("dit.", "dit2.", "trajectory_encoder.", "trajectory_head.", "trajectory_decoder.", "text_encoder.",
                   "vae.", "image_encoder.", "prompter.", "scheduler.", "motion_controller.", "vace.",
                   "animate_adapter.", "audio_processor.")
@@ -111,10 +113,8 @@ def map_release_state(state: dict, cfg) -> tuple[dict, LoadReport]:
             put(key, "video_in.bias", value)
         elif k == "head.modulation":
             put(key, "video_head_mod", value)
-        elif k == "head.head.weight":        # rows (p_h, p_w, C) -> (C, p_h, p_w), as Wan's unpatchify reads them
-            put(key, "video_out.weight", value.reshape(p, p, c, -1).permute(2, 0, 1, 3).reshape(c * p * p, -1))
-        elif k == "head.head.bias":
-            put(key, "video_out.bias", value.reshape(p, p, c).permute(2, 0, 1).reshape(-1))
+        elif k in ("head.head.weight", "head.head.bias"):    # Wan's row order, as its unpatchify reads it
+            put(key, f"video_out.{leaf}", video_out_from_wan(value, p, c))
         else:
             report.unexpected.append(key)
     return out, report

@@ -108,6 +108,13 @@ class UMT5TextEncoder:
         return out
 
 
+def video_out_from_wan(value: torch.Tensor, p: int, c: int) -> torch.Tensor:
+    """Wan's output projection (weight or bias) with rows ``(p_h, p_w, C)`` as the DiT's ``(C, p_h, p_w)``."""
+    if value.dim() == 2:
+        return value.reshape(p, p, c, -1).permute(2, 0, 1, 3).reshape(c * p * p, -1)
+    return value.reshape(p, p, c).permute(2, 0, 1).reshape(-1)
+
+
 def wan_transformer_state(wan_state: dict, cfg, backbones: int = 1) -> dict:
     """Map a diffusers ``WanTransformer3DModel`` state dict onto :class:`~.dit.UniverseDiT` parameter names.
 
@@ -159,10 +166,8 @@ def map_wan_state(wan_state: dict, cfg, backbones: int = 1) -> tuple[dict, list[
             out["video_in.bias"] = value
         elif key == "scale_shift_table":
             out["video_head_mod"] = value
-        elif key == "proj_out.weight":
-            out["video_out.weight"] = value.reshape(p, p, c, -1).permute(2, 0, 1, 3).reshape(c * p * p, -1)
-        elif key == "proj_out.bias":
-            out["video_out.bias"] = value.reshape(p, p, c).permute(2, 0, 1).reshape(-1)
+        elif key in ("proj_out.weight", "proj_out.bias"):
+            out[f"video_out.{leaf}"] = video_out_from_wan(value, p, c)
         if len(out) == before:
             unused.append(key)
     return out, unused
