@@ -1,12 +1,14 @@
 """``vatools navsim cache`` and PDMS scoring at navtest size (12,146 tokens), on the synthetic world.
 
-    python benchmarks/navsim_cache_bench.py [--scenes 1519] [--workers 2] [--root DIR]
+    python benchmarks/navsim_cache_bench.py [--scenes 1519] [--workers 2] [--root DIR] [--from-maps]
 
-Writes ``--scenes`` synthetic scenes as OpenScene logs with map records (no pixels; 8 PDMS tokens each, so
-1,519 scenes give 12,152 tokens, navtest's 12,146), then times, once each (the cache is a one-off job):
+Writes ``--scenes`` synthetic scenes as OpenScene logs with map records and nuPlan GPKG maps (no pixels; 8
+PDMS tokens each, so 1,519 scenes give 12,152 tokens, navtest's 12,146), then times, once each (the cache is
+a one-off job):
 
 * building the PDMS scene cache (PDM-Closed references included) with the local executor on ``--workers``
-  processes, as ``vatools navsim cache --executor local`` runs it;
+  processes, as ``vatools navsim cache --executor local`` runs it; with ``--from-maps`` the scenes are built
+  from the logs + GPKG maps (``--maps-root``: route search, drivable map, centerline) instead of the records;
 * scoring every cached token's logged plan: reading the scene files and ``score_scenes`` in one process
   (``--score-only`` with ``--root`` repeats just this on a kept export).
 
@@ -36,6 +38,7 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--root", default=None, help="reuse or keep the export here (default: a temporary folder)")
     ap.add_argument("--score-only", action="store_true", help="with --root: time only the scoring of its cache")
+    ap.add_argument("--from-maps", action="store_true", help="build the scenes from the GPKG maps, not the records")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.root or tmp)
@@ -45,16 +48,17 @@ def main():
                 worlds = [make_scene(0, i) for i in range(start, min(start + 64, args.scenes))]
                 write_navsim(worlds, root, split="test", camera=default_camera(160, 96), render=False)
             print(f"exported {args.scenes} scenes in {time.perf_counter() - t:.0f} s (not timed below)")
-        loader = NavsimLoader(root, "test", verify="none")
-        tokens = [t for t in loader.tokens() if (loader.maps_dir / f"{t}.json").exists()]
+        records = NavsimLoader(root, "test", verify="none")
+        tokens = [t for t in records.tokens() if (records.maps_dir / f"{t}.json").exists()]
+        loader = NavsimLoader(root, "test", verify="none", maps_root=root / "maps") if args.from_maps else records
         out = root / "pdms_scenes" / "test"
         if not args.score_only:
             wall, cpu = time.perf_counter(), time.process_time()
             report = build_scene_cache(loader, out, tokens=tokens, executor="local", workers=args.workers)
             wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
             print(f"navsim cache: {report.written} scene files (+{report.reused} kept, {len(report.not_eligible)} "
-                  f"without a scene) in {wall:.0f} s wall on {args.workers} workers (parent CPU {cpu:.0f} s); "
-                  f"target 600 s")
+                  f"without a scene) in {wall:.0f} s wall on {args.workers} workers (parent CPU {cpu:.0f} s), scenes "
+                  f"from {'the GPKG maps' if args.from_maps else 'the map records'}; target 600 s")
         cached = NavsimLoader(root, "test", verify="none", scene_cache=out)
         scored = [t for t in tokens if (out / f"{t}.npz").exists()]
         plans = [cached.targets(t).trajectory for t in scored]       # the plans to score (not timed)

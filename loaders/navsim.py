@@ -19,10 +19,14 @@ with NAVSIM's class names mapped to nuScenes-style categories (:data:`CATEGORY`)
 ``cam_to_ego = lidar2ego @ sensor2lidar``.
 
 PDMS: :meth:`NavsimLoader.pdm_scene` builds a :class:`~vatools.metrics.pdms.PDMScene` from the pickles (the
-initial state and the GT objects of the current + 10 future frames) and a map record the user supplies in
-``maps_dir/<token>.json``: ``{"map_polygons": {layer: {id: WKT}}, "route_lane_ids": [...],
+initial state and the GT objects of the current + 10 future frames) and the scene's map inputs. With
+``maps_root=`` (the nuPlan maps folder, ``$NUPLAN_MAPS_ROOT``) they come from the frame's ``map_location``
+GPKG, its ``roadblock_ids`` and the ego pose, as NAVSIM's metric caching derives them
+(:mod:`.nuplan_scene`: route correction, route lanes, the 100 m drivable map, the Dijkstra centerline and the
+starting lane's speed limit); the PDM-Closed reference is then computed from them. Otherwise a map record
+is read from ``maps_dir/<token>.json``: ``{"map_polygons": {layer: {id: WKT}}, "route_lane_ids": [...],
 "centerline": [[x, y], ...], "speed_limit_mps": float (optional), "reference": 41 x 11 states (optional)}``
-in the global frame (NAVSIM takes these from the nuPlan maps, which vatools does not read). With
+in the global frame. With
 ``metric_cache=`` (a folder NAVSIM's ``run_metric_caching.py`` wrote), a cached token's scene comes from its
 ``metric_cache.pkl`` instead, with NAVSIM's own PDM-Closed trajectory (:mod:`.navsim_cache`).
 """
@@ -44,6 +48,8 @@ from vatools.schema import AgentBoxes, Camera, Sample
 from .base import ON_ERROR, SampleIndex
 from .common import choice, load_pickle, numbers, on_grid, quaternion, transform, yaw_pyquaternion
 from .navsim_cache import MetricCache
+from .nuplan_map import find_map, open_map
+from .nuplan_scene import RoadGraph, scene_map_record
 from .pdms_scene_file import read_scene_file
 
 FRAME_DT_S = 0.5
@@ -80,6 +86,9 @@ class NavsimLoader(SampleIndex):
         split: the data split folder, e.g. ``"mini"``, ``"test"`` (navtest), ``"trainval"``.
         tokens: keep only these scene tokens (a list, or a token file / scene-filter YAML such as navtest's).
         history, future, frame_interval, has_route: NAVSIM's ``SceneFilter`` (defaults: navtest).
+        maps_root: the nuPlan maps folder (``<location>/<version>/map.gpkg``); PDMS scenes are then built from
+            the maps, and ``maps_dir`` is not read.
+        map_version: the map version folder (default: the newest one holding a ``map.gpkg``).
         maps_dir: folder of per-token PDMS map records (default ``root/pdms_maps/<split>`` when it exists).
         scene_cache: folder of precomputed PDMS scene files (``vatools navsim cache``; default
             ``root/pdms_scenes/<split>`` when it exists); a token's file there is used before its map record.
@@ -91,7 +100,8 @@ class NavsimLoader(SampleIndex):
     name = "navsim"
 
     def __init__(self, root, split: str = "mini", tokens=None, history: int = 4, future: int = 10,
-                 frame_interval: int = 1, has_route: bool = True, maps_dir=None, scene_cache=None,
+                 frame_interval: int = 1, has_route: bool = True, maps_root=None, map_version: str | None = None,
+                 maps_dir=None, scene_cache=None,
                  metric_cache=None, on_error: str = "raise",
                  verify: str = "exists", image_size=(1920, 1080), gap_tolerance_s: float = 0.1):
         choice("on_error", on_error, ON_ERROR)
@@ -103,6 +113,8 @@ class NavsimLoader(SampleIndex):
         self.image_size, self.gap_tolerance_s = tuple(image_size), gap_tolerance_s
         default_maps = self.root / "pdms_maps" / split
         self.maps_dir = Path(maps_dir) if maps_dir is not None else (default_maps if default_maps.is_dir() else None)
+        self.maps_root, self.map_version = (Path(maps_root) if maps_root is not None else None), map_version
+        self._graphs: dict[str, RoadGraph] = {}
         default_cache = self.root / "pdms_scenes" / split
         self.scene_cache = (Path(scene_cache) if scene_cache is not None
                             else (default_cache if default_cache.is_dir() else None))
@@ -116,6 +128,10 @@ class NavsimLoader(SampleIndex):
         self._log_paths = sorted(logs.glob("*.pkl"))
         if not self._log_paths:
             raise DatasetError("no log pickles", path=str(logs))
+
+    def __getstate__(self) -> dict:
+        # the maps' road graphs are rebuilt per process, not shipped to workers
+        return {**self.__dict__, "_graphs": {}}
 
     @cached_property
     def _scenes(self) -> dict[str, tuple[list[dict], int, str]]:
@@ -276,20 +292,26 @@ class NavsimLoader(SampleIndex):
             return True
         if self.scene_cache is not None and (self.scene_cache / f"{token}.npz").is_file():
             return True
-        if self.maps_dir is None or not (self.maps_dir / f"{token}.json").exists():
+        if self.maps_root is None and (self.maps_dir is None or not (self.maps_dir / f"{token}.json").exists()):
             return False
         frames, cur, _ = self._scenes[token]
         return cur + self.PDMS_FRAMES <= len(frames)
 
-    def pdm_scene_from_logs(self, token: str) -> dict | None:
-        """:meth:`pdm_scene` computed from the log pickles and the map record (never from the scene cache)."""
+    def map_record(self, token: str) -> dict | None:
+        """The PDMS map inputs of ``token``: derived from the nuPlan maps, else read from its map record."""
+        frames, cur, path = self._scenes[token]
+        if self.maps_root is not None:
+            current = frames[cur]
+            location = str(self._get(current, "map_location", token, path))
+            if location not in self._graphs:
+                self._graphs[location] = RoadGraph(open_map(find_map(self.maps_root, location, self.map_version)))
+            graph = self._graphs[location]
+            return scene_map_record(graph.map, self._pose(current, token, path),
+                                    self._get(current, "roadblock_ids", token, path), token, graph=graph)
         if self.maps_dir is None:
             return None
         record_path = self.maps_dir / f"{token}.json"
         if not record_path.exists():
-            return None
-        frames, cur, path = self._scenes[token]
-        if cur + self.PDMS_FRAMES > len(frames):
             return None
         try:
             record = json.loads(record_path.read_text())
@@ -298,6 +320,16 @@ class NavsimLoader(SampleIndex):
         for key in ("map_polygons", "route_lane_ids", "centerline"):
             if key not in record:
                 raise DatasetError(f"map record lacks {key!r}", path=str(record_path), token=token, field=key)
+        return record
+
+    def pdm_scene_from_logs(self, token: str) -> dict | None:
+        """:meth:`pdm_scene` computed from the log pickles and the maps or map record (never from a cache)."""
+        frames, cur, path = self._scenes[token]
+        if cur + self.PDMS_FRAMES > len(frames):
+            return None
+        record = self.map_record(token)
+        if record is None:
+            return None
         current = frames[cur]
         ego = self._pose(current, token, path)
         dyn = np.asarray(self._get(current, "ego_dynamic_state", token, path), float)

@@ -97,6 +97,7 @@ class MapLayer:
     geometries: np.ndarray
     columns: dict[str, np.ndarray]
     _index: dict[str, int] = field(default_factory=dict, repr=False)
+    _groups: dict[str, dict[str, list[str]]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         self._index = {i: k for k, i in enumerate(self.ids)}
@@ -128,9 +129,16 @@ class MapLayer:
         return self.columns[column][self.row(fid)]
 
     def where(self, column: str, value) -> list[str]:
-        """Ids of the features whose ``column`` equals ``value`` (compared as strings, as fids are)."""
-        col = self.columns[column]
-        return [str(i) for i, v in zip(self.ids, col, strict=True) if v is not None and str(v) == str(value)]
+        """Ids of the features whose ``column`` equals ``value`` (compared as strings, as fids are), in row order."""
+        if column not in self.columns and not len(self):
+            return []                 # an empty table written without its attribute columns
+        if column not in self._groups:
+            groups: dict[str, list[str]] = {}
+            for i, v in zip(self.ids, self.columns[column], strict=True):
+                if v is not None:
+                    groups.setdefault(str(v), []).append(str(i))
+            self._groups[column] = groups
+        return list(self._groups[column].get(str(value), ()))
 
     def within(self, x: float, y: float, radius: float) -> list[str]:
         """Ids of the features intersecting the square of half-side ``radius`` around (x, y) (as the devkit)."""
@@ -183,9 +191,13 @@ class NuPlanMap:
         except ValueError as exc:
             raise DatasetError(str(exc), path=str(self.path), field="meta.projectedCoordSystem") from None
 
+    @cached_property
+    def _tables(self) -> list[str]:
+        return [r[0] for r in self._query("SELECT table_name FROM gpkg_contents WHERE data_type = 'features'")]
+
     def tables(self) -> list[str]:
         """The feature tables the file declares (``gpkg_contents``)."""
-        return [r[0] for r in self._query("SELECT table_name FROM gpkg_contents WHERE data_type = 'features'")]
+        return list(self._tables)
 
     def layer(self, name: str) -> MapLayer:
         """Layer ``name`` (one of :data:`LAYERS`, or a GPKG table name), read on first use."""
@@ -193,6 +205,13 @@ class NuPlanMap:
         if table not in self._layers:
             self._layers[table] = self._read(table)
         return self._layers[table]
+
+    def layer_or_none(self, name: str) -> MapLayer | None:
+        """Layer ``name``, or None when the file has no such table."""
+        table = LAYERS.get(name, name)
+        if table not in self._layers and table not in self.tables():
+            return None
+        return self.layer(name)
 
     def _read(self, table: str) -> MapLayer:
         where = dict(path=str(self.path), field=table)

@@ -22,6 +22,9 @@ def add_dataset_args(p: argparse.ArgumentParser, default: str | None = "syntheti
     p.add_argument("--metric-cache", default=None, metavar="DIR",
                    help="NAVSIM: a metric cache NAVSIM wrote (run_metric_caching.py); its tokens are scored with "
                         "NAVSIM's own PDM-Closed references and maps (same as --dataset-option metric_cache=DIR)")
+    p.add_argument("--maps-root", default=None, metavar="DIR",
+                   help="NAVSIM: the nuPlan maps folder ($NUPLAN_MAPS_ROOT); PDMS scenes are built from the logs and "
+                        "the maps as NAVSIM's metric caching does (same as --dataset-option maps_root=DIR)")
     p.add_argument("--dataset-option", action="append", default=[], metavar="KEY=VALUE",
                    help="a loader option, e.g. version=v1.0-trainval (nuScenes) or tokens=navtest.yaml (NAVSIM); "
                         "VALUE is read as JSON when it parses, else as a string; repeatable")
@@ -54,10 +57,11 @@ def dataset_options(args) -> dict:
         opts["seed"] = args.seed
         if args.scenes is not None:
             opts["scenes"] = args.scenes
-    if getattr(args, "metric_cache", None) is not None:
-        if args.dataset != "navsim":
-            raise ConfigError(f"--metric-cache is a NAVSIM option; the dataset is {args.dataset!r}")
-        opts["metric_cache"] = args.metric_cache
+    for flag in ("metric_cache", "maps_root"):
+        if getattr(args, flag, None) is not None:
+            if args.dataset != "navsim":
+                raise ConfigError(f"--{flag.replace('_', '-')} is a NAVSIM option; the dataset is {args.dataset!r}")
+            opts[flag] = getattr(args, flag)
     opts.update(_key_values(getattr(args, "dataset_option", []), "--dataset-option"))
     return opts
 

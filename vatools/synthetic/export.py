@@ -21,6 +21,8 @@ import numpy as np
 
 from ..atomic import atomic_write, atomic_write_json
 from ..frames import global_to_ego_poses
+from .nuplan_gpkg import location as map_location
+from .nuplan_gpkg import navsim_centerline, scene_layers, write_scene_map
 from .pdms_scenes import agent_velocity, ego_initial_state, navsim_type, scene_map
 from .samples import default_camera, route_command
 from .world import EGO_LENGTH_M, EGO_WIDTH_M, TICKS_PER_KEYFRAME, Scene
@@ -181,9 +183,10 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
                  maps: bool = True, agent_range_m: float = 60.0) -> Path:
     """OpenScene/NAVSIM log pickles (``navsim_logs/<split>/<log>.pkl``) and CAM_F0 blobs under ``out``.
 
-    With ``maps``, each frame that can anchor a NAVSIM scene also gets ``pdms_maps/<split>/<token>.json``: the
-    PDMS map inputs :class:`vatools.loaders.navsim.NavsimLoader` reads (polygons as WKT, on-route lane ids, the
-    route centerline, the speed limit), which NAVSIM itself would take from the nuPlan maps.
+    With ``maps``, each scene's map is written as a nuPlan GeoPackage ``maps/<location>/1.0/map.gpkg``
+    (:mod:`.nuplan_gpkg`; the frames' ``map_location`` and ``roadblock_ids`` name its location and route), and
+    each frame that can anchor a NAVSIM scene also gets ``pdms_maps/<split>/<token>.json``: the scene's direct
+    PDMS map record (polygons as WKT, on-route lane ids, the route centerline, the speed limit).
     """
     out = Path(out)
     camera = camera or default_camera()
@@ -198,6 +201,7 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
         tokens = [_token("lidar_pc", scene.name, k, n=16) for k in keyframes]
         frames = []
         polygons, route = scene_map(scene)
+        route_roadblocks = (write_scene_map(scene, out / "maps") if maps else scene_layers(scene))[1]
         for i, (k, tick, tok) in enumerate(zip(keyframes, ticks, tokens, strict=True)):
             x, y, yaw, v, _, ax, ay = ego_initial_state(scene, tick)
             ego2global = np.eye(4)
@@ -221,8 +225,7 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
             frames.append({
                 "token": tok, "frame_idx": k, "timestamp": scene.tick_timestamp_us(tick), "log_name": log,
                 "log_token": _token("log", log, n=16), "scene_name": scene.name, "scene_token": _token("s", log, n=16),
-                "map_location": "synthetic-world", "vehicle_name": "synthetic",
-                "roadblock_ids": sorted(polygons.get("roadblock", {})),
+                "map_location": map_location(scene), "vehicle_name": "synthetic", "roadblock_ids": route_roadblocks,
                 "can_bus": np.array([x, y, 0.0, *_yaw_quaternion(yaw), ax, ay, 0.0, v, 0.0, 0.0, 0, 0, 0, 0, 0]),
                 "ego2global_translation": np.array([x, y, 0.0]), "ego2global_rotation": np.array(_yaw_quaternion(yaw)),
                 "ego_dynamic_state": [v, 0.0, ax, ay], "driving_command": command, "traffic_lights": [],
@@ -242,7 +245,8 @@ def write_navsim(scenes: list[Scene], out, *, split: str = "mini", camera=None, 
             if maps:
                 record = {"map_polygons": {layer: {pid: poly.wkt for pid, poly in items.items()}
                                            for layer, items in polygons.items()},
-                          "route_lane_ids": route, "centerline": scene.route.xy.tolist(),
+                          "route_lane_ids": route,
+                          "centerline": navsim_centerline(scene, scene.ego_poses[tick]).tolist(),
                           "speed_limit_mps": scene.speed_limit_mps}
                 atomic_write_json(out / "pdms_maps" / split / f"{tok}.json", record)
         atomic_write(out / "navsim_logs" / split / f"{log}.pkl", pickle.dumps(frames, protocol=4))

@@ -3,9 +3,11 @@
 An anchor keyframe qualifies when 5 s of future exist (NAVSIM's 10 future frames), so that the GT objects
 cover the whole observation window; later anchors have no PDMS scene (and are reported as such).
 Map layers: ``roadblock`` = the drivable area (lanes plus parking strips), ``lane`` per direction,
-``lane_connector`` for a junction turn, ``intersection`` = the junction disc. The route centerline is the
-ego's route; the speed limit is its cruise speed. Initial state: rear-axle pose, speed along the heading,
-longitudinal acceleration from the speed profile and lateral acceleration ``v * yaw rate``.
+``lane_connector`` for a junction turn, ``intersection`` = the junction disc. The route centerline is the one
+NAVSIM's PDM-Closed builds on the scene's nuPlan-layout map (:func:`.nuplan_gpkg.navsim_centerline`: the
+route from the start of the route lane the ego starts on); the speed limit is the ego's cruise speed. Initial
+state: rear-axle pose, speed along the heading, longitudinal acceleration from the speed profile and lateral
+acceleration ``v * yaw rate``.
 
 NAVSIM v2 inputs: the logged ego future as the human plan, the logged ego at -1.5 ... 0 s as the past, the
 previous anchor (0.5 s earlier) as ``previous_token``, and at a junction the turn connector's traffic light,
@@ -20,6 +22,7 @@ from shapely.geometry import Polygon
 from ..frames import global_to_ego_poses, wrap_angle
 from ..metrics.pdms import AGENT_FRAME_DT_S, AGENT_FRAMES, AgentFrame, PDMScene
 from ..metrics.pdms.scene import HUMAN_PAST_FRAMES, TRAFFIC_LIGHT_FRAMES
+from .nuplan_gpkg import navsim_centerline
 from .samples import FIRST_ANCHOR, LAST_ANCHOR
 from .world import TICK_DT_S, TICKS_PER_KEYFRAME, Scene
 
@@ -104,7 +107,8 @@ def pdm_scenes(scene: Scene) -> dict[str, PDMScene]:
         future = scene.ego_poses[tick + TICKS_PER_KEYFRAME:tick + 9 * TICKS_PER_KEYFRAME:TICKS_PER_KEYFRAME]
         past = [ego_initial_state(scene, tick - j * TICKS_PER_KEYFRAME) for j in range(HUMAN_PAST_FRAMES - 1, -1, -1)]
         out[token] = PDMScene(token=token, initial_state=ego_initial_state(scene, tick), agents=frames,
-                              map_polygons=polygons, route_lane_ids=route, centerline=scene.route.xy,
+                              map_polygons=polygons, route_lane_ids=route,
+                              centerline=navsim_centerline(scene, scene.ego_poses[tick]),
                               speed_limit_mps=scene.speed_limit_mps, traffic_lights=lights,
                               human_trajectory=global_to_ego_poses(future, scene.ego_poses[tick]),
                               human_past=np.stack(past),
