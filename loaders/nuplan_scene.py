@@ -23,7 +23,9 @@ planner built from the map. This module rebuilds the same four things from a :cl
   joints repeated as NAVSIM keeps them. The speed limit is the starting lane's (None when the map has none).
 
 NAVSIM's tie-breaks are kept: the first minimum wins, lists keep GPKG row order, the Dijkstra queue breaks
-equal costs by insertion order, and the BFS tracks parents per depth. Where NAVSIM's code would fail on a
+equal costs by insertion order, and the BFS tracks parents per depth. One order differs: the lanes under the
+rear axle are taken in layer and row order, where NAVSIM takes its STR-tree's order, which decides only
+between two lanes with exactly equal heading errors. Where NAVSIM's code would fail on a
 roadblock id the map lacks, a :class:`DatasetError` names the id.
 """
 
@@ -411,7 +413,8 @@ def scene_map_record(nuplan_map: NuPlanMap, rear_axle_pose, roadblock_ids, token
     """
     graph = graph or RoadGraph(nuplan_map)
     pose = np.asarray(rear_axle_pose, float)
-    route = route_roadblock_correction(graph, pose, load_route(graph, roadblock_ids, token))
+    corrected = route_roadblock_correction(graph, pose, load_route(graph, roadblock_ids, token))
+    route = list({b.id: b for b in corrected}.values())        # reloaded without repeats, as NAVSIM does
     route_lanes = list(dict.fromkeys(fid for block in route for fid in block.interior))
     center = pose[:2] + REAR_AXLE_TO_CENTER_M * np.array([np.cos(pose[2]), np.sin(pose[2])])
     drivable = drivable_map(graph, center)

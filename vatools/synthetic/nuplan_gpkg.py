@@ -5,8 +5,8 @@ Each scene becomes ``maps_root/synthetic-<scene>/1.0/map.gpkg``; the world's met
 degrees (as nuPlan stores them) come back to within 5e-10 m. The layout follows nuPlan's:
 
 * each direction of a road is a roadblock (``lane_groups_polygons``) holding its lanes (``lanes_polygons``,
-  ``lane_index`` 0 = leftmost); each roadblock's polygon is the scene's drivable area, so that the drivable map
-  NAVSIM builds covers what the scene's own map record covers;
+  ``lane_index`` 0 = leftmost); the ego's first roadblock carries the scene's whole drivable area (so that the
+  drivable map NAVSIM builds covers what the scene's own map record covers), the others their lanes' union;
 * a junction turn is a lane connector (``lane_connectors`` with its polygon in
   ``gen_lane_connectors_scaled_width_polygons``) inside a roadblock connector (``lane_group_connectors``) from
   the approach road's roadblock to the crossing road's, in the junction's ``intersections`` feature;
@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import unary_union
 
 from ..frames import wrap_angle
 from ..loaders.nuplan_map import write_gpkg
@@ -128,8 +129,10 @@ def scene_layers(scene: Scene) -> tuple[dict[str, list[dict]], list[str]]:
             road, direction = lane.lane_id.rsplit("-", 1)
             groups.setdefault(f"{road}-{direction.rstrip('0123456789')}", []).append(lane.lane_id)
     rings = {lane.lane_id: lane.ring for lane in scene.lanes}
-    for group, members in groups.items():
-        layers["roadblock"].append({"fid": fid(group), "geometry": area})
+    for k, (group, members) in enumerate(groups.items()):
+        # the first roadblock (the ego's road) carries the whole drivable area, the others their lanes' union
+        polygon = area if k == 0 else unary_union([_polygon(rings[i]) for i in members])
+        layers["roadblock"].append({"fid": fid(group), "geometry": polygon})
         for lane_id in members:
             # lane i of a direction is the i-th from the right: nuPlan indexes from the left
             layers["lane"].append({"fid": fid(lane_id), "lane_group_fid": fids[group],
