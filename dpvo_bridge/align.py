@@ -238,97 +238,19 @@ def _jacobi_eigen_sym3(a, max_sweeps: int = 8):
     return [a[0][0], a[1][1], a[2][2]], [[V[0][j], V[1][j], V[2][j]] for j in range(3)]
 
 
-#: Horn's eigenvector is used where ``p'(λ1) > GAP_TOL λ1³`` (about ``4 (λ1 - λ2) / λ1``): its error is then
-#: below ~1e-11; closer eigenvalues (near-collinear points) take the SVD path
-HORN_GAP_TOL = 1e-4
-
-
-def _horn_rotation_3d(c):
-    """Horn's quaternion solution for ``(3, 3, n)`` entries ``c[i][j] = C_ij``: ``R (3, 3, n)``, trace, ok mask.
-
-    The rotation maximising ``tr(Rᵀ C)`` is that of the unit quaternion spanning the top eigenvector of Horn's
-    traceless symmetric 4×4 matrix N (built from ``S = Cᵀ``), and the maximum is N's top eigenvalue λ1. λ1 is
-    the largest root of ``det(λI − N) = λ⁴ − 2‖C‖² λ² − 8 det(C) λ + det N``, reached by Newton's method from
-    ``√3 ‖C‖ ≥ λ1`` (the quartic is convex right of λ1, so the iterates fall monotonically); the eigenvector is
-    the largest row of ``adj(N − λ1 I) = -p'(λ1) q qᵀ``. ``ok`` is False where λ1 is not well separated.
-    """
-    sxx, sxy, sxz = c[0, 0], c[1, 0], c[2, 0]
-    syx, syy, syz = c[0, 1], c[1, 1], c[2, 1]
-    szx, szy, szz = c[0, 2], c[1, 2], c[2, 2]
-    n = [[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
-         [None, sxx - syy - szz, sxy + syx, szx + sxz],
-         [None, None, -sxx + syy - szz, syz + szy],
-         [None, None, None, -sxx - syy + szz]]
-    for i in range(4):
-        for j in range(i):
-            n[i][j] = n[j][i]
-    f2 = sum(x * x for row in c for x in row)
-    det_c = (sxx * (syy * szz - syz * szy) - sxy * (syx * szz - syz * szx) + sxz * (syx * szy - syy * szx))
-    c2, c1 = -2.0 * f2, -8.0 * det_c
-
-    def minors(r0, r1, a):
-        return {(k, m): a[r0][k] * a[r1][m] - a[r0][m] * a[r1][k] for k in range(4) for m in range(k + 1, 4)}
-
-    def det3(top, mins, j):
-        a, b, d = (k for k in range(4) if k != j)
-        return top[a] * mins[(b, d)] - top[b] * mins[(a, d)] + top[d] * mins[(a, b)]
-
-    m01 = minors(0, 1, n)
-    c0 = sum(sign * m01[cols] * det_pair for sign, cols, det_pair in (
-        (1, (0, 1), n[2][2] * n[3][3] - n[2][3] * n[3][2]), (-1, (0, 2), n[2][1] * n[3][3] - n[2][3] * n[3][1]),
-        (1, (0, 3), n[2][1] * n[3][2] - n[2][2] * n[3][1]), (1, (1, 2), n[2][0] * n[3][3] - n[2][3] * n[3][0]),
-        (-1, (1, 3), n[2][0] * n[3][2] - n[2][2] * n[3][0]), (1, (2, 3), n[2][0] * n[3][1] - n[2][1] * n[3][0])))
-    lam = np.sqrt(3.0 * f2)
-    for _ in range(40):
-        l2 = lam * lam
-        dp = (4.0 * l2 + 2.0 * c2) * lam + c1
-        step = np.where(dp > 0, ((l2 + c2) * l2 + c1 * lam + c0) / np.where(dp > 0, dp, 1.0), 0.0)
-        lam = lam - step
-        if (np.abs(step) <= 4 * np.finfo(np.float64).eps * lam).all():
-            break
-    dp = (4.0 * lam * lam + 2.0 * c2) * lam + c1
-    ok = np.isfinite(lam) & (dp > HORN_GAP_TOL * lam ** 3) & (lam > 0)
-    a = [[n[i][j] - lam if i == j else n[i][j] for j in range(4)] for i in range(4)]
-    m23, m01 = minors(2, 3, a), minors(0, 1, a)
-    rows = [[(1 - 2 * ((r + j) % 2)) * det3(top, mins, j) for j in range(4)]
-            for r, (top, mins) in enumerate(((a[1], m23), (a[0], m23), (a[3], m01), (a[2], m01)))]
-    norms = np.stack([sum(x * x for x in row) for row in rows])
-    best = np.argmax(norms, 0)
-    inv = 1.0 / np.sqrt(np.where(ok, np.choose(best, norms), 1.0))
-    q0, q1, q2, q3 = (np.choose(best, [rows[k][i] for k in range(4)]) * inv for i in range(4))
-    R = np.array([[q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
-                  [2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
-                  [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3]])
-    trace = sum(R[i, j] * c[i, j] for i in range(3) for j in range(3))
-    return R, trace, ok
-
-
 def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` over SO(3) and that maximum, for ``(..., 3, 3)`` matrices.
 
     Equal to Umeyama's ``R = U S Vᵀ`` and ``tr(D S)`` for ``C = U D Vᵀ`` (to ~1e-13 on random matrices; where
     singular values coincide — collinear points — any maximiser is as good, and this may pick another one
-    than LAPACK). Horn's closed form (:func:`_horn_rotation_3d`) answers where its top eigenvalue is well
-    separated, :func:`_svd_rotation_3d` elsewhere; the trace is ``tr(Rᵀ C)`` of the rotation returned.
+    than LAPACK). V holds the eigenvectors of ``CᵀC`` sorted by eigenvalue; ``B = C V`` has orthogonal columns
+    ``d_i u_i`` (made orthogonal to ε by one-sided Jacobi); U comes from Gram-Schmidt on the two largest and
+    ``u3 = u1 × u2``, so U is proper and
+    ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns (rank-deficient C) get any orthogonal completion.
     """
     C = np.asarray(C, np.float64)
     batch = C.shape[:-2]
     c = np.moveaxis(C.reshape(-1, 3, 3), 0, -1).copy()        # (3, 3, n): contiguous entries
-    R, trace, ok = _horn_rotation_3d(c)
-    if not ok.all():
-        rest = ~ok
-        R[..., rest], trace[rest] = _svd_rotation_3d(np.ascontiguousarray(c[..., rest]))
-    return np.moveaxis(R, -1, 0).reshape(*batch, 3, 3), trace.reshape(batch)
-
-
-def _svd_rotation_3d(c) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`proper_rotation_3d` by an SVD computed for the batch at once: ``(3, 3, n)`` entries in and out.
-
-    V holds the eigenvectors of ``CᵀC`` sorted by eigenvalue; ``B = C V`` has orthogonal columns ``d_i u_i``
-    (made orthogonal to ε by one-sided Jacobi); U comes from Gram-Schmidt on the two largest and
-    ``u3 = u1 × u2``, so U is proper and ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns
-    (rank-deficient C) get any orthogonal completion.
-    """
     K = [[None] * 3 for _ in range(3)]
     for i in range(3):
         for j in range(i, 3):
@@ -379,7 +301,9 @@ def _svd_rotation_3d(c) -> tuple[np.ndarray, np.ndarray]:
     for i in range(3):
         for j in range(3):
             R[i, j] = u1[i] * v1[j] + u2[i] * v2[j] + u3p[i] * v3[j]
-    return R, _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
+    R = np.moveaxis(R, -1, 0)
+    trace = _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
+    return R.reshape(*batch, 3, 3), trace.reshape(batch)
 
 
 def _rotation_2d(theta):
