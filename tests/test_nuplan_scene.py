@@ -81,6 +81,37 @@ def test_the_map_record_follows_navsims_route_search(world):
     assert ("junction_left", False) in starts
 
 
+def test_score_builds_the_scenes_from_the_maps(world, tmp_path, capsys):
+    import json
+    import pickle
+
+    import navsim_pickles
+
+    from vatools import score
+    from vatools.cli import main
+
+    _, direct, _, _ = world
+    root = direct.root
+    saved = navsim_pickles.install()      # NAVSIM's class paths, as a submission pickle names them
+    try:
+        sampling = navsim_pickles.TrajectorySampling()
+        plans = {t: navsim_pickles.Trajectory(direct.targets(t).trajectory.astype(np.float32), sampling)
+                 for t in direct.tokens()}
+        path = tmp_path / "submission.pkl"
+        path.write_bytes(pickle.dumps(plans))
+    finally:
+        navsim_pickles.restore(saved)
+    plain = score(path, "navsim", root=root, split="mini", dataset_options={"verify": "none"})
+    assert main(["score", str(path), "--dataset", "navsim", "--root", str(root), "--split", "mini",
+                 "--maps-root", str(root / "maps"), "--dataset-option", "verify=none", "--out",
+                 str(tmp_path / "run")]) == 0
+    from_maps = json.loads((tmp_path / "run" / "summary.json").read_text())["metrics"]["pdms"]
+    assert from_maps["value"] == pytest.approx(plain.summary["metrics"]["pdms"]["value"], abs=1e-9)
+    assert from_maps["n"] == 32
+    assert main(["score", str(path), "--maps-root", str(root / "maps")]) == 2
+    assert "--maps-root is a NAVSIM option" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------------------------------ a hand-made map
 # A road along +x in UTM zone 11. Roadblocks A (1, x 0..100), B (3, x 120..220), C (5, x 240..340), each with
 # a right lane (y 0..3.5) and a left lane (y 3.5..7); roadblock connectors 2 (A -> B) and 4 (B -> C). A side
