@@ -81,6 +81,35 @@ def test_the_map_record_follows_navsims_route_search(world):
     assert ("junction_left", False) in starts
 
 
+def test_a_synthetic_map_reads_back_to_its_polygons_and_relations(world):
+    from vatools.loaders.nuplan_map import find_map
+    from vatools.synthetic.nuplan_gpkg import location, route_baselines, scene_layers
+
+    scenes, direct, _, _ = world
+    for scene in scenes:
+        m = open_map(find_map(direct.root / "maps", location(scene)))
+        layers, route = scene_layers(scene)
+        baselines = route_baselines(scene)
+        # each lane's polygon and baseline come back through WGS84 degrees to well below a micrometre
+        lanes = [lane for lane in scene.lanes if lane.layer == "lane"]
+        assert len(m.layer("lane")) == len(lanes)
+        for feature, lane in zip(layers["lane"], lanes, strict=True):
+            fid = str(feature["fid"])
+            back = m.lane(fid)
+            assert back["polygon"].equals_exact(feature["geometry"], 1e-9)
+            assert back["roadblock"] == str(feature["lane_group_fid"])
+            np.testing.assert_allclose(m.baseline_path(fid), baselines[lane.lane_id], atol=1e-9)
+        if scene.scenario.startswith("junction"):
+            (connector,) = m.layer("lane_connector").ids
+            c = m.lane_connector(connector)
+            main_fwd, cross_fwd = m.roadblock(route[0]), m.roadblock(route[2])
+            assert c["exit_lane"] in main_fwd["lanes"] and c["entry_lane"] in cross_fwd["lanes"]
+            assert m.roadblock_connector(route[1])["lane_connectors"] == [connector]
+            assert main_fwd["outgoing"] == [route[1]] and cross_fwd["incoming"] == [route[1]]
+        else:
+            assert route == [str(layers["roadblock"][0]["fid"])] and not len(m.layer("lane_connector"))
+
+
 def test_score_builds_the_scenes_from_the_maps(world, tmp_path, capsys):
     import json
     import pickle
