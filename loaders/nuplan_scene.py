@@ -146,16 +146,22 @@ class RoadGraph:
         """The lane or lane connector ``fid``."""
         fid = str(fid)
         if fid not in self._edges:
-            m = self.map
-            if fid in m.layer("lane"):
-                lane = m.lane(fid)
-                self._edges[fid] = LaneEdge(fid, "lane", lane["roadblock"], tuple(lane["outgoing"]), lane["polygon"],
-                                            m.baseline_path(fid), lane["speed_limit_mps"])
-            else:
-                conn = m.lane_connector(fid)
-                self._edges[fid] = LaneEdge(fid, "lane_connector", conn["roadblock_connector"], (conn["entry_lane"],),
-                                            conn["polygon"], m.baseline_path(fid), conn["speed_limit_mps"])
+            try:
+                self._edges[fid] = self._read_edge(fid)
+            except KeyError as exc:          # a relation the map names but does not hold
+                raise DatasetError(f"lane graph edge {fid}: {exc.args[0]}", path=str(self.map.path),
+                                   field="lane") from None
         return self._edges[fid]
+
+    def _read_edge(self, fid: str) -> LaneEdge:
+        m = self.map
+        if fid in m.layer("lane"):
+            lane = m.lane(fid)
+            return LaneEdge(fid, "lane", lane["roadblock"], tuple(lane["outgoing"]), lane["polygon"],
+                            m.baseline_path(fid), lane["speed_limit_mps"])
+        conn = m.lane_connector(fid)
+        return LaneEdge(fid, "lane_connector", conn["roadblock_connector"], (conn["entry_lane"],), conn["polygon"],
+                        m.baseline_path(fid), conn["speed_limit_mps"])
 
     def proximal(self, layer: str, x: float, y: float, radius: float) -> list[str]:
         """Ids of ``layer`` intersecting the square patch of half-side ``radius`` (GPKG row order); [] if absent."""

@@ -224,6 +224,8 @@ def test_route_correction_links_the_route_and_joins_an_off_route_start(graph):
     assert _corrected(graph, on_a, ["1", "1", "2", "3"]) == ["1", "2", "3"]
     with pytest.raises(DatasetError, match="route roadblock 999"):
         load_route(graph, ["1", "999"])
+    with pytest.raises(DatasetError, match="lane graph edge 998"):
+        graph.edge("998")
 
 
 def test_the_starting_lane_is_the_on_route_lane_under_the_rear_axle_with_the_least_heading_error(graph):
