@@ -29,6 +29,7 @@ from shapely.ops import unary_union
 
 from ..frames import wrap_angle
 from ..loaders.nuplan_map import write_gpkg
+from ..loaders.nuplan_scene import baseline_headings
 from .world import Scene
 
 MAP_VERSION = "1.0"
@@ -96,10 +97,8 @@ def navsim_centerline(scene: Scene, pose) -> np.ndarray:
     errors = []
     for lane in under:
         base = baselines[lane.lane_id]
-        d = np.diff(base, axis=0)
-        heading = np.append(np.arctan2(d[:, 1], d[:, 0]), np.arctan2(d[-1, 1], d[-1, 0]))
         k = int(np.argmin(np.sqrt(((base - (x, y)) ** 2).sum(-1))))
-        errors.append(abs(float(wrap_angle(heading[k] - yaw))))
+        errors.append(abs(float(wrap_angle(baseline_headings(base)[k] - yaw))))
     start = under[int(np.argmin(errors))].lane_id
     return np.concatenate([baselines[i] for i in successors[start]])
 
