@@ -303,11 +303,17 @@ class NavsimLoader(SampleIndex):
         if self.maps_root is not None:
             current = frames[cur]
             location = str(self._get(current, "map_location", token, path))
-            if location not in self._graphs:
-                self._graphs[location] = RoadGraph(open_map(find_map(self.maps_root, location, self.map_version)))
-            graph = self._graphs[location]
-            return scene_map_record(graph.map, self._pose(current, token, path),
-                                    self._get(current, "roadblock_ids", token, path), token, graph=graph)
+            try:
+                if location not in self._graphs:
+                    self._graphs[location] = RoadGraph(open_map(find_map(self.maps_root, location,
+                                                                         self.map_version)))
+                graph = self._graphs[location]
+                return scene_map_record(graph.map, self._pose(current, token, path),
+                                        self._get(current, "roadblock_ids", token, path), token, graph=graph)
+            except DatasetError as exc:      # a map problem: say which scene met it
+                if exc.token is not None:
+                    raise
+                raise DatasetError(exc.reason, path=exc.path, token=token, field=exc.field) from None
         if self.maps_dir is None:
             return None
         record_path = self.maps_dir / f"{token}.json"

@@ -137,6 +137,10 @@ def test_score_builds_the_scenes_from_the_maps(world, tmp_path, capsys):
     from_maps = json.loads((tmp_path / "run" / "summary.json").read_text())["metrics"]["pdms"]
     assert from_maps["value"] == pytest.approx(plain.summary["metrics"]["pdms"]["value"], abs=1e-9)
     assert from_maps["n"] == 32
+    # a maps folder without the scenes' locations is named with the token that needed it
+    lost = NavsimLoader(root, "mini", verify="none", maps_root=tmp_path / "no-maps")
+    with pytest.raises(DatasetError, match=r"token '[0-9a-f]+': no map.gpkg for location 'synthetic-"):
+        lost.pdm_scene(lost.tokens()[0])
     assert main(["score", str(path), "--maps-root", str(root / "maps")]) == 2
     assert "--maps-root is a NAVSIM option" in capsys.readouterr().err
 
