@@ -281,15 +281,10 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
         if orthogonal:
             break
     lam = [_dot(b, b) for b in B]
-    # sort the eigenpairs by decreasing eigenvalue: three compare-and-swaps
-    for i, j in ((0, 1), (1, 2), (0, 1)):
-        swap = lam[i] < lam[j]
-        lam[i], lam[j] = np.where(swap, lam[j], lam[i]), np.where(swap, lam[i], lam[j])
-        for M in (vec, B):
-            M[i], M[j] = ([np.where(swap, y, x) for x, y in zip(M[i], M[j], strict=True)],
-                          [np.where(swap, x, y) for x, y in zip(M[i], M[j], strict=True)])
-    v1, v2, v3 = vec
-    b1, b2, b3 = B
+    # sort the eigenpairs by decreasing eigenvalue (stable: equal ones keep their order), one gather per array
+    order = np.argsort(-np.stack(lam), axis=0, kind="stable")
+    v1, v2, v3 = (list(v) for v in np.take_along_axis(np.array(vec), order[:, None, :], 0))
+    b1, b2, b3 = (list(b) for b in np.take_along_axis(np.array(B), order[:, None, :], 0))
     u1 = _normalise(b1, lambda: [np.ones(c.shape[-1]), np.zeros(c.shape[-1]), np.zeros(c.shape[-1])])
     u1b2 = _dot(u1, b2)
     u2 = _normalise([b2[i] - u1b2 * u1[i] for i in range(3)], lambda: _any_orthogonal(u1))
