@@ -137,6 +137,14 @@ def test_score_builds_the_scenes_from_the_maps(world, tmp_path, capsys):
     from_maps = json.loads((tmp_path / "run" / "summary.json").read_text())["metrics"]["pdms"]
     assert from_maps["value"] == pytest.approx(plain.summary["metrics"]["pdms"]["value"], abs=1e-9)
     assert from_maps["n"] == 32
+    # `vatools navsim cache --maps-root` writes the same scenes: PDMS from the cache equals PDMS from the maps
+    out = tmp_path / "scenes"
+    assert main(["navsim", "cache", "--root", str(root), "--split", "mini", "--maps-root", str(root / "maps"),
+                 "--executor", "serial", "--out", str(out)]) == 0
+    assert len(list(out.glob("*.npz"))) == 32
+    cached = score(path, "navsim", root=root, split="mini", dataset_options={"verify": "none", "scene_cache": str(out),
+                                                                           "maps_root": str(root / "maps")})
+    assert cached.summary["metrics"]["pdms"]["value"] == from_maps["value"]
     # a maps folder without the scenes' locations is named with the token that needed it
     lost = NavsimLoader(root, "mini", verify="none", maps_root=tmp_path / "no-maps")
     with pytest.raises(DatasetError, match=r"token '[0-9a-f]+': no map.gpkg for location 'synthetic-"):
