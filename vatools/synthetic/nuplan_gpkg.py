@@ -61,9 +61,10 @@ def route_baselines(scene: Scene) -> dict[str, np.ndarray]:
         first, last = int(bend[0]), int(bend[-1]) + 1
     out = {}
     for lane in scene.lanes:
-        if turn is not None and lane.on_route:
-            out[lane.lane_id] = {"turn": route_xy[first:last + 1]}.get(
-                lane.lane_id, route_xy[:first + 1] if lane.lane_id.startswith("main") else route_xy[last:])
+        if lane.lane_id == turn:
+            out[lane.lane_id] = route_xy[first:last + 1]
+        elif turn is not None and lane.on_route:        # the approach lane, then the exit lane
+            out[lane.lane_id] = route_xy[:first + 1] if lane.lane_id.startswith("main") else route_xy[last:]
         elif lane.on_route and lane.lane_id.endswith("fwd0"):
             out[lane.lane_id] = route_xy
         else:
