@@ -240,19 +240,8 @@ def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, len
     return (lo + hi) / 2, 0.5 * np.hypot(span[..., 0], span[..., 1]) + g.dx
 
 
-def agent_discs(agent_boxes: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The active agent boxes as indices, centres and radii (float32), computed once.
-
-    Indices ``(n, a, t)``, centres ``(K, 2)`` and radii ``(K,)``, shared by the queries of one conventions
-    object.
-    """
-    n, a, t = np.nonzero(active)
-    boxes = agent_boxes[n, a, t]
-    return n, a, t, boxes[:, :2].astype(np.float32), (0.5 * np.hypot(boxes[:, 3], boxes[:, 4])).astype(np.float32)
-
-
-def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, centre: np.ndarray,
-                   radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24, discs=None) -> np.ndarray:
+def occupancy_hits(style: str, agent_boxes: np.ndarray, candidates: tuple[np.ndarray, ...], centre: np.ndarray,
+                   radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24) -> np.ndarray:
     """Whether any cell of each query is painted by an active agent box of its (sample, step).
 
     Boxes are filled with ``cv2.fillPoly``, or PIL's polygon fill for :data:`PIL_STYLES`.
@@ -260,13 +249,13 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
     Args:
         style: the raster style (labels are drawn with its vertex rule).
         agent_boxes: ``(N, A, T, 5)`` boxes ``(x, y, yaw, length, width)`` in the ego frame.
-        active: ``(N, A, T)`` boxes drawn at that step.
+        candidates: ``(n, a, t)`` indices of the active boxes that may come near a query: every active box
+            within ``radius`` + the box's half-diagonal + three cells of its query's ``centre`` must be listed.
         centre: ``(N, T, 2)`` centre of a disc (metres, ego frame) containing each query's cells.
         radius: ``(N, T)`` radius of that disc.
         cells_of: ``cells_of(n_idx, t_idx, corners_only) -> (P, C, 2)`` query cells ``(row, col)`` of those
             queries; with ``corners_only`` a subset with the same row/column extremes (for bounding boxes).
         max_canvas_cells: the largest tile canvas drawn at once (memory bound).
-        discs: :func:`agent_discs` of the same boxes when already computed (shared between queries).
 
     Returns:
         ``(N, T)`` hits; queries with no agent nearby are False without their cells being computed.
@@ -284,12 +273,12 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
     g = grid_of(style)
     N, T = centre.shape[:2]
     hits = np.zeros((N, T), bool)
-    n_all, a_all, t_all, xy, r = agent_discs(agent_boxes, active) if discs is None else discs
-    q = centre[n_all, t_all].astype(np.float32)
-    reach = r + radius[n_all, t_all].astype(np.float32) + np.float32(3 * g.dx)
-    d = xy - q
+    n_all, a_all, t_all = candidates
+    near_boxes = agent_boxes[n_all, a_all, t_all]
+    reach = 0.5 * np.hypot(near_boxes[:, 3], near_boxes[:, 4]) + radius[n_all, t_all] + 3 * g.dx
+    d = near_boxes[:, :2] - centre[n_all, t_all]
     near = (d * d).sum(1) < reach * reach
-    n_idx, a_idx, t_idx = n_all[near], a_all[near], t_all[near]
+    n_idx, t_idx = n_all[near], t_all[near]
     if n_idx.size == 0:
         return hits
     pair_key = n_idx * T + t_idx
@@ -297,7 +286,7 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, active: np.ndarray, cent
     pn, pt = pairs // T, pairs % T
     extremes = cells_of(pn, pt, True)                                           # (P, c, 2)
     q_lo, q_hi = extremes.min(1), extremes.max(1)                               # (P, 2) row, col
-    boxes = agent_boxes[n_idx, a_idx, t_idx]
+    boxes = near_boxes[near]
     polys = label_vertices(style, box_corners(*(boxes[:, i] for i in range(5))))   # (K, 4, 2) col, row
     p_lo, p_hi = _min4(polys)[:, ::-1], _max4(polys)[:, ::-1]                      # (K, 2) row, col
     ql, qh = q_lo[pair_of], q_hi[pair_of]

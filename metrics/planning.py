@@ -332,33 +332,71 @@ def _headings(conv: PlanningConventions, xy, given):
     return headings_from_waypoints(xy, min_step_m=conv.min_step_m, short_step=conv.short_step), "waypoint_deltas"
 
 
-def _exact_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True, discs=None):
+#: every collision test starts from the valid agent boxes whose disc comes within this distance of the
+#: waypoint (one list per trajectory, shared by the presets); a test that must look farther (a VAD point
+#: probe with the anchor's offset bug, an ego box longer than ~10 m) scans every box instead
+NEIGHBOUR_M = 8.0
+
+
+def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(n, a, t)`` of the valid agent boxes at steps 1..T near waypoint ``xy[n, t]``.
+
+    Near: the box centre lies within its half-diagonal + :data:`NEIGHBOUR_M` of the waypoint.
+    """
+    T = xy.shape[1]
+    steps = agent_boxes[:, :, 1:T + 1]
+    dx = steps[..., 0] - xy[:, None, :, 0]
+    dy = steps[..., 1] - xy[:, None, :, 1]
+    reach = 0.5 * np.hypot(steps[..., 3], steps[..., 4]) + NEIGHBOUR_M
+    return np.nonzero(agent_valid[:, :, 1:T + 1] & (dx * dx + dy * dy < reach * reach))
+
+
+def _candidates(near, act: np.ndarray, xy: np.ndarray, centre: np.ndarray, radius) -> tuple[np.ndarray, ...]:
+    """The active boxes ``act (N, A, T)`` a test around ``centre (N, T, 2)`` with query ``radius`` may touch.
+
+    ``near`` (:func:`_neighbours` of ``xy``) holds them all when every query disc lies within
+    :data:`NEIGHBOUR_M` of its waypoint (triangle inequality); otherwise every active box is returned.
+    """
+    need = np.hypot(centre[..., 0] - xy[..., 0], centre[..., 1] - xy[..., 1]) + radius
+    if need.size == 0 or float(need.max()) < NEIGHBOUR_M - 1e-6:
+        n, a, t = near
+        keep = act[n, a, t]
+        return n[keep], a[keep], t[keep]
+    return np.nonzero(act)
+
+
+def _exact_collisions(conv, xy, heading, agent_boxes, active, near, *, with_point: bool = True):
     """Box and point collision ``(N, T)`` with exact oriented boxes (SAT on nearby agents only)."""
     c, s = np.cos(heading), np.sin(heading)
     ego = np.stack([xy[..., 0] + c * conv.ego_offset_m, xy[..., 1] + s * conv.ego_offset_m, heading,
                     np.full(heading.shape, conv.ego_length_m), np.full(heading.shape, conv.ego_width_m)], -1)
     steps = agent_boxes[:, :, 1:]                                     # (N, A, T, 5)
     act = active[:, :, 1:]
-    r_agent = 0.5 * np.hypot(steps[..., 3], steps[..., 4])
     r_ego = 0.5 * np.hypot(conv.ego_length_m, conv.ego_width_m)
     box = np.zeros(heading.shape, bool)
     point = np.zeros(heading.shape, bool)
     for query, reach_extra, out in ((ego[..., :2], r_ego, box), (xy, 0.0, point)):
-        d2 = (steps[..., 0] - query[:, None, :, 0]) ** 2 + (steps[..., 1] - query[:, None, :, 1]) ** 2
-        n, a, t = np.nonzero(act & (d2 < (r_agent + reach_extra) ** 2))
+        if out is point and not with_point:
+            break
+        n, a, t = _candidates(near, act, xy, query, reach_extra)
+        boxes = steps[n, a, t]
+        d2 = (boxes[:, 0] - query[n, t, 0]) ** 2 + (boxes[:, 1] - query[n, t, 1]) ** 2
+        close = d2 < (0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + reach_extra) ** 2
+        n, t, boxes = n[close], t[close], boxes[close]
         if n.size == 0:
             continue
         if out is box:
-            hit = boxes_overlap(ego[n, t], steps[n, a, t])
+            hit = boxes_overlap(ego[n, t], boxes)
         else:
-            hit = point_in_box(xy[n, t, 0], xy[n, t, 1], steps[n, a, t])
+            hit = point_in_box(xy[n, t, 0], xy[n, t, 1], boxes)
         out[n[hit], t[hit]] = True
     return box, point
 
 
-def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bool = True, discs=None):
+def _raster_collisions(conv, xy, heading, agent_boxes, active, near, *, with_point: bool = True):
     """Box and point collision ``(N, T)`` by the legacy BEV-raster rules of ``conv.raster_style``."""
     style = conv.raster_style
+    g = bev_raster.grid_of(style)
     steps, act = agent_boxes[:, :, 1:], active[:, :, 1:]
     heading = heading if style == "bevplanner" else None
     rc = bev_raster.footprint_cells(style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m)
@@ -370,15 +408,16 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, *, with_point: bo
         return bev_raster.ego_cells(style, xy[n, t], None if heading is None else heading[n, t],
                                     corners if corners_only else rc)
 
-    discs = bev_raster.agent_discs(steps, act) if discs is None else discs
-    box = bev_raster.occupancy_hits(style, steps, act, centre, radius, ego_cells, discs=discs)
+    candidates = _candidates(near, act, xy, centre, radius + 3 * g.dx)
+    box = bev_raster.occupancy_hits(style, steps, candidates, centre, radius, ego_cells)
     if not with_point:
         return box, None
     probe, inside = bev_raster.probe_cells(style, xy, vad_point_probe_bug=conv.vad_point_probe_bug)
     p_centre = bev_raster.cells_to_ego(style, probe[:, :, 0].astype(np.float64))
-    p_radius = np.full(xy.shape[:2], bev_raster.grid_of(style).dx)
-    point = bev_raster.occupancy_hits(style, steps, act, p_centre, p_radius, lambda n, t, _: probe[n, t],
-                                      discs=discs) & inside
+    p_radius = np.full(xy.shape[:2], g.dx)
+    candidates = _candidates(near, act, xy, p_centre, p_radius + 3 * g.dx)
+    point = bev_raster.occupancy_hits(style, steps, candidates, p_centre, p_radius,
+                                      lambda n, t, _: probe[n, t]) & inside
     return box, point
 
 
@@ -440,15 +479,13 @@ def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
     check = _exact_collisions if conv.collision_method == "exact" else _raster_collisions
     geometry = (conv.collision_method, conv.raster_style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m,
                 active_key, heading_key)
-    discs = None
-    if conv.collision_method == "raster":   # the active boxes as discs, shared by every raster query
-        discs = shared(("discs", active_key),
-                       lambda: bev_raster.agent_discs(x.agent_boxes[:, :, 1:], active[:, :, 1:]))
+    pred_near = shared(("pred_near", T), lambda: _neighbours(x.pred, x.agent_boxes, x.agent_valid))
     box, point = shared(("pred_collisions", conv.vad_point_probe_bug, *geometry),
-                        lambda: check(conv, x.pred, pred_heading, x.agent_boxes, active, discs=discs))
+                        lambda: check(conv, x.pred, pred_heading, x.agent_boxes, active, pred_near))
     gt_box = shared(("gt_collisions", *geometry),
-                    lambda: check(conv, gt_xy, gt_heading, x.agent_boxes, active, with_point=False,
-                                  discs=discs)[0] & x.valid)
+                    lambda: check(conv, gt_xy, gt_heading, x.agent_boxes, active,
+                                  shared(("gt_near", T), lambda: _neighbours(gt_xy, x.agent_boxes, x.agent_valid)),
+                                  with_point=False)[0] & x.valid)
     if conv.gt_masking:
         box = box & ~gt_box
         point = point & ~gt_box
