@@ -137,10 +137,13 @@ def label_vertices(style: str, corners: np.ndarray) -> np.ndarray:
 
 
 def ego_cells(style: str, xy: np.ndarray, heading: np.ndarray | None, rc: np.ndarray) -> np.ndarray:
-    """Occupied cells ``(N, T, C, 2)`` as ``(row, col)`` of the ego footprint ``rc`` at waypoints ``xy``."""
+    """Occupied cells ``(..., C, 2)`` as ``(row, col)`` of the ego footprint ``rc`` at waypoints ``xy (..., 2)``.
+
+    ``rc`` is ``(C, 2)`` footprint offsets shared by every waypoint, or ``(..., C, 2)``: a subset per waypoint.
+    """
     g = grid_of(style)
     x, y = xy[..., 0][..., None], xy[..., 1][..., None]
-    rf, rl = rc[:, 0].astype(np.float64), rc[:, 1].astype(np.float64)
+    rf, rl = rc[..., 0].astype(np.float64), rc[..., 1].astype(np.float64)
     if style == "stp3":
         rows, cols = np.trunc(rf + x / g.dx), np.trunc(rl + y / g.dx)
     elif style in ("uniad", "vad", "universe"):
@@ -240,41 +243,212 @@ def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, len
     return (lo + hi) / 2, 0.5 * np.hypot(span[..., 0], span[..., 1]) + g.dx
 
 
-def occupancy_hits(style: str, agent_boxes: np.ndarray, candidates: tuple[np.ndarray, ...], centre: np.ndarray,
-                   radius: np.ndarray, cells_of, max_canvas_cells: int = 1 << 24) -> np.ndarray:
+@dataclass(frozen=True)
+class NearBoxes:
+    """Agent boxes listed with the query they may touch.
+
+    Indices ``n, a, t (K,)`` into ``(N, A, T)``, the boxes ``(K, 5)`` ``(x, y, yaw, length, width)`` and their
+    corners ``(K, 4, 2)`` (ego frame, metres).
+    """
+
+    n: np.ndarray
+    a: np.ndarray
+    t: np.ndarray
+    boxes: np.ndarray
+    corners: np.ndarray
+
+    @classmethod
+    def of(cls, agent_boxes: np.ndarray, n, a, t) -> NearBoxes:
+        """The boxes ``agent_boxes[n, a, t]`` of ``(N, A, T, 5)`` boxes."""
+        from .geometry import box_corners
+
+        boxes = agent_boxes[n, a, t]
+        return cls(n, a, t, boxes, box_corners(*(boxes[:, i] for i in range(5))))
+
+    def subset(self, keep) -> NearBoxes:
+        """The boxes selected by a mask or index array ``keep``."""
+        return NearBoxes(self.n[keep], self.a[keep], self.t[keep], self.boxes[keep], self.corners[keep])
+
+
+#: how far (cells) a fill reaches beyond its integer-vertex polygon: at most 0.5 for ``cv2.fillPoly`` and 0.943
+#: for PIL's polygon fill over 3,000 random boxes (``tests/test_planning.py`` checks the margins); both fill
+#: every vertex and every cell strictly inside a convex polygon. The sure tests below keep a margin on top.
+FILL_REACH = 1.0
+PIL_FILL_REACH = 1.5
+#: a cell this far (cells) inside every edge of a strictly convex polygon is surely filled
+SURE_INSIDE = 0.5
+
+
+@dataclass(frozen=True)
+class FootprintQueries:
+    """The ego footprint cells at each waypoint of a trajectory (box collisions), computed on demand.
+
+    ``xy (N, T, 2)`` waypoints, ``heading (N, T)`` (``bevplanner`` only, else None), ``rc (C, 2)`` the
+    footprint offsets of :func:`footprint_cells` (a full rectangle of offsets).
+    """
+
+    style: str
+    xy: np.ndarray
+    heading: np.ndarray | None
+    rc: np.ndarray
+
+    def cells(self, n, t, rc=None) -> np.ndarray:
+        """``(P, C, 2)`` ``(row, col)`` cells of queries ``(n, t)`` (of offsets ``rc`` when given)."""
+        return ego_cells(self.style, self.xy[n, t], None if self.heading is None else self.heading[n, t],
+                         self.rc if rc is None else rc)
+
+    def corners(self, n, t) -> np.ndarray:
+        """``(P, 4, 2)`` the cells of the footprint's corner offsets (they hold the row and column extremes)."""
+        return self.cells(n, t, footprint_corner_cells(self.rc))
+
+    def hull(self, corners: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """A convex quadrilateral ``(P, 4, 2)`` (cyclic), its margin (cells, per axis) and where it holds.
+
+        Every query cell lies within the margin of the quadrilateral where the mask is True. Without a
+        rotation the cells are the full rectangle of the corners' rows x columns (margin 0). The
+        ``bevplanner`` cells are the rotated offsets rounded, then shifted by one integer vector: within one
+        cell of the corner cells' quadrilateral, wherever no cell reaches the grid's border (clipping would
+        break the shift).
+        """
+        quad = corners[:, [0, 1, 3, 2]].astype(np.float64)
+        if self.style != "bevplanner":
+            return quad, 0.0, np.ones(len(corners), bool)
+        size = grid_of(self.style).size
+        inside = np.asarray(((corners >= 2) & (corners <= size - 3)).all((1, 2)))
+        return quad, 1.0, inside
+
+    def cells_towards(self, n, t, corners: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """``(P, m, 2)`` footprint cells of queries ``(n, t)`` near ``targets (P, m, 2)`` (row, col)."""
+        if self.style != "bevplanner":   # the full rectangle of the corners: clamp into it
+            lo, hi = corners.min(1)[:, None], corners.max(1)[:, None]
+            return np.clip(np.rint(targets), lo, hi).astype(np.int64)
+        g = grid_of(self.style)
+        shift = g.bx / g.dx
+        # invert the rotation of ego_cells (row = lateral, col = forward) to the nearest offsets, then
+        # compute those offsets' cells exactly
+        assert self.heading is not None, "bevplanner footprints rotate with the heading"
+        theta = self.heading[n, t][:, None]
+        c, s = np.cos(theta), np.sin(theta)
+        u = targets[..., 1] + shift - self.xy[n, t, 0][:, None] / g.dx
+        v = targets[..., 0] + shift - self.xy[n, t, 1][:, None] / g.dx
+        lo, hi = self.rc.min(0), self.rc.max(0)
+        rf = np.clip(np.rint(c * u + s * v - shift), lo[0], hi[0])
+        rl = np.clip(np.rint(-s * u + c * v - shift), lo[1], hi[1])
+        return self.cells(n, t, np.stack([rf, rl], -1)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class ProbeQueries:
+    """One probed cell per waypoint (point collisions): ``probe (N, T, 1, 2)`` ``(row, col)``."""
+
+    probe: np.ndarray
+
+    def cells(self, n, t) -> np.ndarray:
+        """``(P, 1, 2)`` the probed cells of queries ``(n, t)``."""
+        return self.probe[n, t]
+
+    corners = cells
+
+    def hull(self, corners: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """The cell as a degenerate quadrilateral, margin 0 (see :meth:`FootprintQueries.hull`)."""
+        return np.repeat(corners, 4, 1).astype(np.float64), 0.0, np.ones(len(corners), bool)
+
+    def cells_towards(self, n, t, corners: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """The probed cell itself, whatever the targets."""
+        return corners.astype(np.int64)
+
+
+def sure_outcomes(polys: np.ndarray, quad: np.ndarray, margin: np.ndarray | float, cells: np.ndarray,
+                  reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs whose raster outcome geometry alone decides: ``(surely hit, surely missed)``, each ``(K,)``.
+
+    Args:
+        polys: ``(K, 4, 2)`` integer polygon vertices ``(col, row)`` (:func:`label_vertices`).
+        quad: ``(K, 4, 2)`` a convex quadrilateral ``(row, col)`` holding the query's cells within ``margin``.
+        margin: per-axis margin (cells) of ``quad``, scalar or ``(K,)``.
+        cells: ``(K, m, 2)`` some actual query cells ``(row, col)``.
+        reach: how far the fill may reach beyond the polygon (:data:`FILL_REACH`).
+
+    Missed: a separating axis (the polygon's edge normals and the quadrilateral's) keeps the polygon
+    grown by ``reach`` apart from the quadrilateral grown by ``margin``. Hit: the polygon is strictly convex
+    and one of ``cells`` lies :data:`SURE_INSIDE` inside all its edges. Integer vertices make the
+    convexity test exact.
+    """
+    # vertex-major (4, K) components: numpy reduces over a short leading axis much faster than a trailing one
+    pc, pr = np.ascontiguousarray(polys.transpose(2, 1, 0), dtype=np.float64)         # (4, K) col, row
+    qr, qc = np.ascontiguousarray(quad.transpose(2, 1, 0), dtype=np.float64)
+    er, ec = np.roll(pr, -1, 0) - pr, np.roll(pc, -1, 0) - pc                         # polygon edges
+    margin = np.asarray(margin, np.float64)
+    apart = np.zeros(len(polys), bool)
+    axes = [(ec[i], -er[i]) for i in range(4)] + [(qc[i + 1] - qc[i], qr[i] - qr[i + 1]) for i in range(2)]
+    for ar, ac in axes:                                # separating axes: normals of both quadrilaterals
+        p_proj = ar * pr + ac * pc
+        q_proj = ar * qr + ac * qc
+        grow = reach * np.hypot(ar, ac) + margin * (np.abs(ar) + np.abs(ac))
+        apart |= (q_proj.max(0) + grow < p_proj.min(0)) | (p_proj.max(0) + grow < q_proj.min(0))
+    turn = er * np.roll(ec, -1, 0) - ec * np.roll(er, -1, 0)
+    sign = np.sign(turn[0])
+    convex = (turn * sign > 0).all(0)
+    cr, cc = np.ascontiguousarray(cells.transpose(2, 1, 0), dtype=np.float64)        # (m, K)
+    inside = np.ones(cr.shape, bool)
+    for i in range(4):                                 # inward distance to every edge, exact integer crosses
+        inward = sign * (er[i] * (cc - pc[i]) - ec[i] * (cr - pr[i]))
+        inside &= inward >= SURE_INSIDE * np.hypot(er[i], ec[i])
+    return convex & inside.any(0) & ~apart, apart
+
+
+def decided_pairs(style: str, queries: FootprintQueries | ProbeQueries, n: np.ndarray, t: np.ndarray,
+                  corners: np.ndarray, polys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(surely hit, surely missed)`` ``(K,)`` of query ``(n, t)`` (corner cells ``corners``) against ``polys``.
+
+    The query cells tried for a hit are those nearest to the polygon's centroid, to the midpoints between
+    the centroid and each vertex, and to the query's own centre (see :func:`sure_outcomes`).
+    """
+    quad, margin, holds = queries.hull(corners)
+    p = polys[..., ::-1].astype(np.float64)
+    mid = p.mean(1, keepdims=True)
+    # the footprint cells nearest the vertices bound the overlap; their mean is a good guess at its middle
+    near_vertices = queries.cells_towards(n, t, corners, p)
+    overlap_mid = near_vertices.mean(1, keepdims=True)
+    targets = np.concatenate([mid, (mid + p) / 2, quad.mean(1)[:, None], overlap_mid, (overlap_mid + mid) / 2], 1)
+    cells = queries.cells_towards(n, t, corners, targets)                               # (K, 8, 2) row, col
+    hit, miss = sure_outcomes(polys, quad, margin, cells, PIL_FILL_REACH if style in PIL_STYLES else FILL_REACH)
+    vertex_read = (near_vertices == p).all(-1).any(-1)        # a vertex (always filled) is a query cell
+    return hit | vertex_read, miss & holds
+
+
+def occupancy_hits(style: str, candidates: NearBoxes, centre: np.ndarray, radius: np.ndarray,
+                   queries: FootprintQueries | ProbeQueries,
+                   max_canvas_cells: int = 1 << 24) -> np.ndarray:
     """Whether any cell of each query is painted by an active agent box of its (sample, step).
 
     Boxes are filled with ``cv2.fillPoly``, or PIL's polygon fill for :data:`PIL_STYLES`.
 
     Args:
         style: the raster style (labels are drawn with its vertex rule).
-        agent_boxes: ``(N, A, T, 5)`` boxes ``(x, y, yaw, length, width)`` in the ego frame.
-        candidates: ``(n, a, t)`` indices of the active boxes that may come near a query: every active box
-            within ``radius`` + the box's half-diagonal + three cells of its query's ``centre`` must be listed.
+        candidates: the active boxes that may come near a query (ego frame): every active box within
+            ``radius`` + its half-diagonal + three cells of its query's ``centre`` must be listed.
         centre: ``(N, T, 2)`` centre of a disc (metres, ego frame) containing each query's cells.
         radius: ``(N, T)`` radius of that disc.
-        cells_of: ``cells_of(n_idx, t_idx, corners_only) -> (P, C, 2)`` query cells ``(row, col)`` of those
-            queries; with ``corners_only`` a subset with the same row/column extremes (for bounding boxes).
+        queries: the cells each query reads (:class:`FootprintQueries` or :class:`ProbeQueries`).
         max_canvas_cells: the largest tile canvas drawn at once (memory bound).
 
     Returns:
         ``(N, T)`` hits; queries with no agent nearby are False without their cells being computed.
 
     Equivalent to drawing every active box of a (sample, step) into its own full grid with one
-    ``fillPoly`` call per box and reading the query cells, but only boxes near the query are drawn: a
-    conservative metric-distance test, then the exact cell bounding-box test, then the real ``fillPoly``
-    into a private tile of a shared canvas (one call draws at most one box per tile, so overlapping boxes
-    unite instead of cancelling under fillPoly's even-odd rule).
+    ``fillPoly`` call per box and reading the query cells, but only the boxes geometry cannot decide are
+    drawn: a conservative metric-distance test, the exact cell bounding-box test and :func:`sure_outcomes`
+    come first; the rest go through the real ``fillPoly`` into a private tile of a shared canvas (one call
+    draws at most one box per tile, so overlapping boxes unite instead of cancelling under fillPoly's
+    even-odd rule).
     """
     import cv2
-
-    from .geometry import box_corners
 
     g = grid_of(style)
     N, T = centre.shape[:2]
     hits = np.zeros((N, T), bool)
-    n_all, a_all, t_all = candidates
-    near_boxes = agent_boxes[n_all, a_all, t_all]
+    n_all, t_all, near_boxes = candidates.n, candidates.t, candidates.boxes
     reach = 0.5 * np.hypot(near_boxes[:, 3], near_boxes[:, 4]) + radius[n_all, t_all] + 3 * g.dx
     d = near_boxes[:, :2] - centre[n_all, t_all]
     near = (d * d).sum(1) < reach * reach
@@ -284,13 +458,19 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, candidates: tuple[np.nda
     pair_key = n_idx * T + t_idx
     pairs, pair_of = np.unique(pair_key, return_inverse=True)
     pn, pt = pairs // T, pairs % T
-    extremes = cells_of(pn, pt, True)                                           # (P, c, 2)
+    extremes = queries.corners(pn, pt)                                          # (P, c, 2)
     q_lo, q_hi = extremes.min(1), extremes.max(1)                               # (P, 2) row, col
-    boxes = near_boxes[near]
-    polys = label_vertices(style, box_corners(*(boxes[:, i] for i in range(5))))   # (K, 4, 2) col, row
+    polys = label_vertices(style, candidates.corners[near])                     # (K, 4, 2) col, row
     p_lo, p_hi = _min4(polys)[:, ::-1], _max4(polys)[:, ::-1]                      # (K, 2) row, col
     ql, qh = q_lo[pair_of], q_hi[pair_of]
     keep = (p_lo[:, 0] <= qh[:, 0]) & (p_lo[:, 1] <= qh[:, 1]) & (p_hi[:, 0] >= ql[:, 0]) & (p_hi[:, 1] >= ql[:, 1])
+    if not keep.any():
+        return hits
+    pair_of, polys, p_lo, p_hi = pair_of[keep], polys[keep], p_lo[keep], p_hi[keep]
+    # decide by geometry what it can: a hit query needs no drawing, a surely missing box is not drawn
+    sure_hit, sure_miss = decided_pairs(style, queries, pn[pair_of], pt[pair_of], extremes[pair_of], polys)
+    hits[pn[pair_of[sure_hit]], pt[pair_of[sure_hit]]] = True
+    keep = ~sure_miss & ~hits[pn[pair_of], pt[pair_of]]
     if not keep.any():
         return hits
     pair_of, polys, p_lo, p_hi = pair_of[keep], polys[keep], p_lo[keep], p_hi[keep]
@@ -322,7 +502,7 @@ def occupancy_hits(style: str, agent_boxes: np.ndarray, candidates: tuple[np.nda
             for r in range(int(ranks.max()) + 1):
                 cv2.fillPoly(canvas, list(moved[ranks == r]), 1)
         tiles = used[start:stop]
-        q = cells_of(pn[tiles], pt[tiles], False)                               # (P', C, 2)
+        q = queries.cells(pn[tiles], pt[tiles])                                 # (P', C, 2)
         rows = q[..., 0] - lo[tiles, 0][:, None] + ((slot[tiles] - start) * tile_h)[:, None]
         cols = q[..., 1] - lo[tiles, 1][:, None]
         hits[pn[tiles], pt[tiles]] = canvas[rows, cols].any(-1)

@@ -338,8 +338,8 @@ def _headings(conv: PlanningConventions, xy, given):
 NEIGHBOUR_M = 8.0
 
 
-def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray) -> tuple[np.ndarray, ...]:
-    """``(n, a, t)`` of the valid agent boxes at steps 1..T near waypoint ``xy[n, t]``.
+def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray) -> bev_raster.NearBoxes:
+    """The valid agent boxes at steps 1..T near waypoint ``xy[n, t]`` (indices into steps 1..T).
 
     Near: the box centre lies within its half-diagonal + :data:`NEIGHBOUR_M` of the waypoint.
     """
@@ -348,21 +348,21 @@ def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray
     dx = steps[..., 0] - xy[:, None, :, 0]
     dy = steps[..., 1] - xy[:, None, :, 1]
     reach = 0.5 * np.hypot(steps[..., 3], steps[..., 4]) + NEIGHBOUR_M
-    return np.nonzero(agent_valid[:, :, 1:T + 1] & (dx * dx + dy * dy < reach * reach))
+    return bev_raster.NearBoxes.of(steps, *np.nonzero(agent_valid[:, :, 1:T + 1] & (dx * dx + dy * dy < reach * reach)))
 
 
-def _candidates(near, act: np.ndarray, xy: np.ndarray, centre: np.ndarray, radius) -> tuple[np.ndarray, ...]:
+def _candidates(near: bev_raster.NearBoxes, act: np.ndarray, xy: np.ndarray, centre: np.ndarray, radius,
+                steps: np.ndarray) -> bev_raster.NearBoxes:
     """The active boxes ``act (N, A, T)`` a test around ``centre (N, T, 2)`` with query ``radius`` may touch.
 
     ``near`` (:func:`_neighbours` of ``xy``) holds them all when every query disc lies within
-    :data:`NEIGHBOUR_M` of its waypoint (triangle inequality); otherwise every active box is returned.
+    :data:`NEIGHBOUR_M` of its waypoint (triangle inequality); otherwise every active box of ``steps
+    (N, A, T, 5)`` is returned.
     """
     need = np.hypot(centre[..., 0] - xy[..., 0], centre[..., 1] - xy[..., 1]) + radius
     if need.size == 0 or float(need.max()) < NEIGHBOUR_M - 1e-6:
-        n, a, t = near
-        keep = act[n, a, t]
-        return n[keep], a[keep], t[keep]
-    return np.nonzero(act)
+        return near.subset(act[near.n, near.a, near.t])
+    return bev_raster.NearBoxes.of(steps, *np.nonzero(act))
 
 
 def _exact_collisions(conv, xy, heading, agent_boxes, active, near, *, with_point: bool = True):
@@ -378,8 +378,8 @@ def _exact_collisions(conv, xy, heading, agent_boxes, active, near, *, with_poin
     for query, reach_extra, out in ((ego[..., :2], r_ego, box), (xy, 0.0, point)):
         if out is point and not with_point:
             break
-        n, a, t = _candidates(near, act, xy, query, reach_extra)
-        boxes = steps[n, a, t]
+        found = _candidates(near, act, xy, query, reach_extra, steps)
+        n, t, boxes = found.n, found.t, found.boxes
         d2 = (boxes[:, 0] - query[n, t, 0]) ** 2 + (boxes[:, 1] - query[n, t, 1]) ** 2
         close = d2 < (0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + reach_extra) ** 2
         n, t, boxes = n[close], t[close], boxes[close]
@@ -402,22 +402,17 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, near, *, with_poi
     rc = bev_raster.footprint_cells(style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m)
     centre, radius = bev_raster.footprint_bounds(style, xy, heading, conv.ego_length_m, conv.ego_width_m,
                                                  conv.ego_offset_m)
-    corners = bev_raster.footprint_corner_cells(rc)
-
-    def ego_cells(n, t, corners_only):
-        return bev_raster.ego_cells(style, xy[n, t], None if heading is None else heading[n, t],
-                                    corners if corners_only else rc)
-
-    candidates = _candidates(near, act, xy, centre, radius + 3 * g.dx)
-    box = bev_raster.occupancy_hits(style, steps, candidates, centre, radius, ego_cells)
+    candidates = _candidates(near, act, xy, centre, radius + 3 * g.dx, steps)
+    box = bev_raster.occupancy_hits(style, candidates, centre, radius,
+                                    bev_raster.FootprintQueries(style, xy, heading, rc))
     if not with_point:
         return box, None
     probe, inside = bev_raster.probe_cells(style, xy, vad_point_probe_bug=conv.vad_point_probe_bug)
     p_centre = bev_raster.cells_to_ego(style, probe[:, :, 0].astype(np.float64))
     p_radius = np.full(xy.shape[:2], g.dx)
-    candidates = _candidates(near, act, xy, p_centre, p_radius + 3 * g.dx)
-    point = bev_raster.occupancy_hits(style, steps, candidates, p_centre, p_radius,
-                                      lambda n, t, _: probe[n, t]) & inside
+    candidates = _candidates(near, act, xy, p_centre, p_radius + 3 * g.dx, steps)
+    point = bev_raster.occupancy_hits(style, candidates, p_centre, p_radius,
+                                      bev_raster.ProbeQueries(probe)) & inside
     return box, point
 
 

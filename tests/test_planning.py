@@ -290,6 +290,78 @@ def test_tiled_raster_equals_full_grid_reference(preset):
     assert np.array_equal(fast, slow)
 
 
+@pytest.mark.parametrize("style", ["stp3", "uniad", "vad", "universe", "bevplanner"])
+def test_geometric_decisions_agree_with_the_drawn_raster(style):
+    """Every pair bev_raster.decided_pairs calls a sure hit (miss) is a hit (miss) of the real fill.
+
+    Boxes of 0.2-6 m at any yaw are put within a few metres of the ego footprint (and of a point probe), so
+    many pairs are near the boundary; each truth is one full grid with the one polygon filled as the
+    anchor fills it (cv2.fillPoly, or PIL for the universe style), read at the query's cells.
+    """
+    import cv2
+
+    from vatools.metrics.geometry import box_corners
+
+    rng = np.random.default_rng(11)
+    g = bev_raster.grid_of(style)
+    K = 150 if style == "bevplanner" else 500
+    xy = rng.uniform(-6, 6, (K, 1, 2))
+    xy[:10] += [44.0, 44.0]                                  # footprints clipped at the grid's border
+    heading = rng.uniform(-np.pi, np.pi, (K, 1)) if style == "bevplanner" else None
+    rc = bev_raster.footprint_cells(style, 4.084, 1.85, 1.0)
+    n, t = np.arange(K), np.zeros(K, int)
+    boxes = np.stack([xy[:, 0, 0] + rng.uniform(-4, 4, K), xy[:, 0, 1] + rng.uniform(-3, 3, K),
+                      rng.uniform(-np.pi, np.pi, K), rng.uniform(0.2, 6, K), rng.uniform(0.2, 2.5, K)], -1)
+    polys = bev_raster.label_vertices(style, box_corners(*boxes.T))
+    probe, _ = bev_raster.probe_cells(style, xy)
+    for queries in (bev_raster.FootprintQueries(style, xy, heading, rc), bev_raster.ProbeQueries(probe)):
+        hit, miss = bev_raster.decided_pairs(style, queries, n, t, queries.corners(n, t), polys)
+        truth = np.zeros(K, bool)
+        for k in range(K):
+            grid = np.zeros((g.size, g.size), np.uint8)
+            if style in bev_raster.PIL_STYLES:
+                bev_raster._pil_fill(grid, [polys[k]])
+            else:
+                cv2.fillPoly(grid, [polys[k].astype(np.int32)], 1)
+            cells = queries.cells(n[k:k + 1], t[k:k + 1])[0]
+            truth[k] = grid[cells[:, 0], cells[:, 1]].any()
+        assert not (hit & miss).any()
+        assert truth[hit].all() and not truth[miss].any()
+        # the decisions matter: most pairs are decided (77-91 % here), on both sides
+        assert hit.any() and miss.any() and (hit | miss).mean() > 0.7
+
+
+def test_fill_reach_margins():
+    """The margins bev_raster keeps: fills reach at most FILL_REACH (cv2) / PIL_FILL_REACH (PIL) cells
+    beyond an integer-vertex polygon, and fill its vertices and every cell SURE_INSIDE inside a strictly convex
+    one."""
+    import cv2
+    from shapely import Point, Polygon
+
+    rng = np.random.default_rng(3)
+    reach = {"cv2": 0.0, "pil": 0.0}
+    for _ in range(300):
+        L, W, yaw = rng.uniform(0.3, 20), rng.uniform(0.3, 8), rng.uniform(-np.pi, np.pi)
+        c, s = np.cos(yaw), np.sin(yaw)
+        local = np.array([[-L, -W], [L, -W], [L, W], [-L, W]]) / 2
+        v = np.rint(rng.uniform(15, 35, 2) + local @ [[c, s], [-s, c]]).astype(np.int32)   # (col, row)
+        fills = {"cv2": cv2.fillPoly(np.zeros((50, 50), np.uint8), [v], 1), "pil": np.zeros((50, 50), np.uint8)}
+        bev_raster._pil_fill(fills["pil"], [v])
+        hull = Polygon(v).convex_hull
+        e = np.roll(v, -1, 0) - v
+        turn = e[:, 0] * np.roll(e, -1, 0)[:, 1] - e[:, 1] * np.roll(e, -1, 0)[:, 0]
+        rows, cols = np.mgrid[0:50, 0:50]
+        depth = np.min([np.sign(turn[0]) * (e[i, 0] * (rows - v[i, 1]) - e[i, 1] * (cols - v[i, 0]))
+                        / np.hypot(*e[i]) for i in range(4)], 0)
+        for name, fill in fills.items():
+            r, c_ = np.nonzero(fill)
+            reach[name] = max(reach[name], max(hull.distance(Point(x, y)) for x, y in zip(c_, r, strict=True)))
+            assert fill[v[:, 1], v[:, 0]].all()
+            if (turn * np.sign(turn[0]) > 0).all():
+                assert fill[depth >= bev_raster.SURE_INSIDE].all()
+    assert reach["cv2"] <= bev_raster.FILL_REACH - 0.4 and reach["pil"] <= bev_raster.PIL_FILL_REACH - 0.5
+
+
 def test_legacy_footprint_cells():
     # the research note's figure: 32 cells, rows 97-104 (forward) x columns 98-101 (lateral)
     rc = bev_raster.footprint_cells("uniad", 4.084, 1.85, 0.5)
