@@ -78,8 +78,8 @@ def _pil_fill(mask: np.ndarray, polygons) -> None:
 
     image = Image.fromarray(mask, mode="L")
     draw = ImageDraw.Draw(image)
-    for poly in polygons:
-        draw.polygon([(float(c), float(r)) for c, r in poly], fill=1)
+    for flat in np.asarray(polygons, np.float64).reshape(len(polygons), -1).tolist():   # [c0, r0, c1, r1, ...]
+        draw.polygon(flat, fill=1)
     mask[...] = np.asarray(image, dtype=np.uint8)
 
 
@@ -271,12 +271,11 @@ class NearBoxes:
 
 
 #: how far (cells) a fill reaches beyond its integer-vertex polygon: at most 0.5 for ``cv2.fillPoly`` and 0.943
-#: for PIL's polygon fill over 3,000 random boxes (``tests/test_planning.py`` checks the margins); both fill
-#: every vertex and every cell strictly inside a convex polygon. The sure tests below keep a margin on top.
+#: for PIL's polygon fill over 3,000 random boxes; both fill every vertex and every cell inside or on the
+#: boundary of a strictly convex polygon (over 20,000 random boxes; ``tests/test_planning.py`` checks all
+#: three rules). The miss test keeps a margin on top of the reach.
 FILL_REACH = 1.0
 PIL_FILL_REACH = 1.5
-#: a cell this far (cells) inside every edge of a strictly convex polygon is surely filled
-SURE_INSIDE = 0.5
 
 
 @dataclass(frozen=True)
@@ -371,8 +370,8 @@ def sure_outcomes(polys: np.ndarray, quad: np.ndarray, margin: np.ndarray | floa
 
     Missed: a separating axis (the polygon's edge normals and the quadrilateral's) keeps the polygon
     grown by ``reach`` apart from the quadrilateral grown by ``margin``. Hit: the polygon is strictly convex
-    and one of ``cells`` lies :data:`SURE_INSIDE` inside all its edges. Integer vertices make the
-    convexity test exact.
+    and one of ``cells`` lies inside it or on its boundary. Integer vertices and cells make both tests of
+    the hit exact.
     """
     # vertex-major (4, K) components: numpy reduces over a short leading axis much faster than a trailing one
     pc, pr = np.ascontiguousarray(polys.transpose(2, 1, 0), dtype=np.float64)         # (4, K) col, row
@@ -391,9 +390,8 @@ def sure_outcomes(polys: np.ndarray, quad: np.ndarray, margin: np.ndarray | floa
     convex = (turn * sign > 0).all(0)
     cr, cc = np.ascontiguousarray(cells.transpose(2, 1, 0), dtype=np.float64)        # (m, K)
     inside = np.ones(cr.shape, bool)
-    for i in range(4):                                 # inward distance to every edge, exact integer crosses
-        inward = sign * (er[i] * (cc - pc[i]) - ec[i] * (cr - pr[i]))
-        inside &= inward >= SURE_INSIDE * np.hypot(er[i], ec[i])
+    for i in range(4):                                 # on the inner side of every edge (exact integer crosses)
+        inside &= sign * (er[i] * (cc - pc[i]) - ec[i] * (cr - pr[i])) >= 0
     return convex & inside.any(0) & ~apart, apart
 
 
@@ -530,8 +528,9 @@ def _float_fill(shape, polygons, offsets) -> np.ndarray:
 
     image = Image.new("1", (int(shape[1]), int(shape[0])), 0)
     draw = ImageDraw.Draw(image)
-    for poly, (ox, oy) in zip(polygons, offsets, strict=True):
-        draw.polygon([(float(c) - ox, float(r) - oy) for c, r in poly], fill=1, outline=1)
+    shifted = np.asarray(polygons, np.float64) - np.asarray(offsets, np.float64)[:, None, :]
+    for flat in shifted.reshape(len(shifted), -1).tolist():                          # [c0, r0, c1, r1, ...]
+        draw.polygon(flat, fill=1, outline=1)
     return np.asarray(image, dtype=np.uint8) > 0
 
 

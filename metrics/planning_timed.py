@@ -35,6 +35,10 @@ TIME_EPS = 1e-6
 PRUNE_M = 4 * bev_raster.FLOAT_PIL_DX
 #: boxes overlapping by more than this on every side surely share a pixel (three pixels)
 SURE_M = 3 * bev_raster.FLOAT_PIL_DX
+#: PIL's float-vertex fill (with outline) sets every pixel whose index point (column, row) lies this deep
+#: inside the polygon (the deepest unfilled one over 3,000 random boxes lies 0.97 px inside; the tests
+#: check the rule)
+SURE_DEPTH_PX = 1.5
 
 
 def interp_rows(xp: np.ndarray, fp: np.ndarray, have: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +94,37 @@ def _corners(cx, cy, yaw, length, width) -> np.ndarray:
     return np.stack([x, y], -1)
 
 
+def _deep_pixel_shared(centre: np.ndarray, heading: np.ndarray, length: float, width: float,
+                       boxes: np.ndarray) -> np.ndarray:
+    """``(K,)``: whether a pixel index point lies :data:`SURE_DEPTH_PX` inside both the ego box and ``boxes``.
+
+    The points tried: the agent's centre and the mean of its corners, each clamped into the ego box shrunk by
+    that depth (ego frame, then rounded to the nearest index point of the image).
+    """
+    dx = bev_raster.FLOAT_PIL_DX
+    depth = SURE_DEPTH_PX * dx
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    pts = np.concatenate([boxes[:, None, :2], _corners(*(boxes[:, i] for i in range(5)))], 1) - centre[:, None]
+    u, v = c * pts[..., 0] + s * pts[..., 1], -s * pts[..., 0] + c * pts[..., 1]       # ego frame (K, 5)
+    hl, hw = max(length / 2 - depth, 0.0), max(width / 2 - depth, 0.0)
+    u, v = np.clip(u, -hl, hl), np.clip(v, -hw, hw)
+    u = np.stack([u[:, 0], u[:, 1:].mean(1)], 1)
+    v = np.stack([v[:, 0], v[:, 1:].mean(1)], 1)
+    world = np.stack([centre[:, None, 0] + c * u - s * v, centre[:, None, 1] + s * u + c * v], -1)
+    index = np.rint(bev_raster.to_float_pixels(world))                                   # (K, 2, 2) col, row
+    point = index * dx - bev_raster.FLOAT_PIL_SIZE * dx / 2                              # back to metres
+
+    def depth_in(bx, by, yaw, half_l, half_w):
+        cb, sb = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        px, py = point[..., 0] - bx[:, None], point[..., 1] - by[:, None]
+        return np.minimum(half_l[:, None] - np.abs(cb * px + sb * py), half_w[:, None] - np.abs(-sb * px + cb * py))
+
+    k = len(boxes)
+    ego = depth_in(centre[:, 0], centre[:, 1], heading, np.full(k, length / 2), np.full(k, width / 2))
+    agent = depth_in(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3] / 2, boxes[:, 4] / 2)
+    return ((ego >= depth) & (agent >= depth)).any(1)
+
+
 def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.ndarray,
                     active: np.ndarray) -> np.ndarray:
     """``(N, T)``: whether the ego box at each scored step's point collides (rules in the module docstring).
@@ -98,7 +133,8 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
     whose outcome geometry cannot decide are drawn: PIL fills no pixel farther than a pixel from its polygon,
     so boxes more than :data:`PRUNE_M` apart share no pixel; and boxes that still overlap with
     :data:`SURE_M` cut from every side share a point whose whole pixel lies inside both polygons, which both
-    fills hold (when the ego box lies wholly inside the image, so nothing is clipped).
+    fills hold, as do boxes with a pixel index point :data:`SURE_DEPTH_PX` inside both (when the ego box
+    lies wholly inside the image, so nothing is clipped).
     """
     N, T = scored.shape
     heading = release_headings(np.where(scored[..., None], xy, np.nan), conv.min_step_m)
@@ -124,6 +160,11 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
     inside = (np.abs(centre[n, t, 0]) < half) & (np.abs(centre[n, t, 1]) < half)
     sure = inside & (inner[:, 3] > 0) & (inner[:, 4] > 0) & boxes_overlap(ego_box(-SURE_M), inner)
     out[n[sure], t[sure]] = True
+    rest = ~out[n, t]
+    n, a, t, inside = n[rest], a[rest], t[rest], inside[rest]
+    deep = inside & _deep_pixel_shared(centre[n, t], heading[n, t], conv.ego_length_m, conv.ego_width_m,
+                                       steps[n, a, t])
+    out[n[deep], t[deep]] = True
     rest = ~out[n, t]
     n, a, t = n[rest], a[rest], t[rest]
     if n.size == 0:

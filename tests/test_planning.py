@@ -332,9 +332,9 @@ def test_geometric_decisions_agree_with_the_drawn_raster(style):
 
 
 def test_fill_reach_margins():
-    """The margins bev_raster keeps: fills reach at most FILL_REACH (cv2) / PIL_FILL_REACH (PIL) cells
-    beyond an integer-vertex polygon, and fill its vertices and every cell SURE_INSIDE inside a strictly convex
-    one."""
+    """The fill rules bev_raster relies on: fills reach at most FILL_REACH (cv2) / PIL_FILL_REACH (PIL) cells
+    beyond an integer-vertex polygon, and fill its vertices and every cell inside or on the boundary of a
+    strictly convex one."""
     import cv2
     from shapely import Point, Polygon
 
@@ -358,7 +358,7 @@ def test_fill_reach_margins():
             reach[name] = max(reach[name], max(hull.distance(Point(x, y)) for x, y in zip(c_, r, strict=True)))
             assert fill[v[:, 1], v[:, 0]].all()
             if (turn * np.sign(turn[0]) > 0).all():
-                assert fill[depth >= bev_raster.SURE_INSIDE].all()
+                assert fill[depth >= 0].all()
     assert reach["cv2"] <= bev_raster.FILL_REACH - 0.4 and reach["pil"] <= bev_raster.PIL_FILL_REACH - 0.5
 
 

@@ -295,7 +295,8 @@ def test_aggregation_is_the_mean_over_the_tokens_that_count():
 
 def test_geometric_prune_and_shortcut_change_nothing(monkeypatch):
     # road-like scenes (cars in three lanes, many GT collisions): with the prune (boxes > 0.4 m apart) and the
-    # shortcut (boxes overlapping by > 0.3 m) switched off every candidate pair is drawn by PIL; same results
+    # shortcuts (boxes overlapping by > 0.3 m, a pixel 1.5 px inside both) switched off every candidate pair is
+    # drawn by PIL; same results
     rng = np.random.default_rng(5)
     n, A = 150, 20
     speed = rng.uniform(0, 12, (n, 1))
@@ -311,7 +312,29 @@ def test_geometric_prune_and_shortcut_change_nothing(monkeypatch):
     fast = planning_timed.per_sample(CONV, _checked(pred, gt, None, times, agents_), _active(agents_))
     monkeypatch.setattr(planning_timed, "PRUNE_M", 1e3)          # every pair overlaps the grown ego box
     monkeypatch.setattr(planning_timed, "SURE_M", 1e3)           # no shrunk box has a positive size
+    monkeypatch.setattr(planning_timed, "SURE_DEPTH_PX", 1e3)    # no pixel lies that deep inside a box
     slow = planning_timed.per_sample(CONV, _checked(pred, gt, None, times, agents_), _active(agents_))
     assert fast["box_collision"].sum() > 25 and fast["gt_box_collision"].sum() > 50
     np.testing.assert_array_equal(fast["box_collision"], slow["box_collision"])
     np.testing.assert_array_equal(fast["gt_box_collision"], slow["gt_box_collision"])
+
+
+def test_pil_float_fill_sets_every_deep_pixel():
+    # the rule behind planning_timed.SURE_DEPTH_PX: PIL's fill (outline 1) of a float-vertex box sets the pixel
+    # of every index point (column, row) at least that deep inside it; random boxes of 0.3-20 px at any angle
+    from vatools.metrics import bev_raster
+
+    rng = np.random.default_rng(8)
+    rows, cols = np.mgrid[0:48, 0:48]
+    deepest_unfilled = 0.0
+    for _ in range(400):
+        length, width, yaw = rng.uniform(0.3, 20), rng.uniform(0.3, 12), rng.uniform(-np.pi, np.pi)
+        centre = rng.uniform(18, 30, 2)
+        corners = planning_timed._corners(centre[0], centre[1], yaw, length, width)
+        fill = bev_raster._float_fill((48, 48), corners[None], [(0, 0)])
+        c, s = np.cos(yaw), np.sin(yaw)
+        px, py = cols - centre[0], rows - centre[1]
+        depth = np.minimum(length / 2 - np.abs(c * px + s * py), width / 2 - np.abs(-s * px + c * py))
+        if (~fill & (depth > 0)).any():
+            deepest_unfilled = max(deepest_unfilled, float(depth[~fill & (depth > 0)].max()))
+    assert 0.5 < deepest_unfilled < planning_timed.SURE_DEPTH_PX - 0.3
