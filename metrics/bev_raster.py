@@ -33,6 +33,7 @@ polygons reach its cells, with the real ``cv2.fillPoly``, into a private tile of
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -230,7 +231,9 @@ def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, len
                      offset: float) -> tuple[np.ndarray, np.ndarray]:
     """A metric centre ``(..., 2)`` and radius ``(...)`` around the ego footprint's cells at ``xy``.
 
-    They contain every cell after clipping to the grid, so clipped footprints are found where their cells are.
+    They contain every cell after clipping to the grid, so clipped footprints are found where their cells are:
+    a footprint whose disc lies inside the grid keeps that disc; one that reaches the border gets the disc
+    around its square clipped to the grid.
     """
     g = grid_of(style)
     theta = np.zeros(xy.shape[:-1]) if heading is None else heading
@@ -240,34 +243,44 @@ def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, len
     lo = np.clip(centre - reach, -half, half)
     hi = np.clip(centre + reach, -half, half)
     span = hi - lo
-    return (lo + hi) / 2, 0.5 * np.hypot(span[..., 0], span[..., 1]) + g.dx
+    unclipped = (np.abs(centre) < half - reach - g.dx).all(-1)
+    return (np.where(unclipped[..., None], centre, (lo + hi) / 2),
+            np.where(unclipped, reach + g.dx, 0.5 * np.hypot(span[..., 0], span[..., 1]) + g.dx))
 
 
 @dataclass(frozen=True)
 class NearBoxes:
     """Agent boxes listed with the query they may touch.
 
-    Indices ``n, a, t (K,)`` into ``(N, A, T)``, the boxes ``(K, 5)`` ``(x, y, yaw, length, width)`` and their
-    corners ``(K, 4, 2)`` (ego frame, metres).
+    Indices ``n, a, t (K,)`` into ``(N, A, T)``, the boxes ``(K, 5)`` ``(x, y, yaw, length, width)`` and
+    their half-diagonals ``(K,)`` (ego frame, metres); :attr:`corners` ``(K, 4, 2)`` on first use.
     """
 
     n: np.ndarray
     a: np.ndarray
     t: np.ndarray
     boxes: np.ndarray
-    corners: np.ndarray
+    half_diagonal: np.ndarray
 
     @classmethod
     def of(cls, agent_boxes: np.ndarray, n, a, t) -> NearBoxes:
         """The boxes ``agent_boxes[n, a, t]`` of ``(N, A, T, 5)`` boxes."""
+        boxes = agent_boxes[n, a, t]
+        return cls(n, a, t, boxes, 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]))
+
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """``(K, 4, 2)`` box corners (:func:`~vatools.metrics.geometry.box_corners`)."""
         from .geometry import box_corners
 
-        boxes = agent_boxes[n, a, t]
-        return cls(n, a, t, boxes, box_corners(*(boxes[:, i] for i in range(5))))
+        return box_corners(*(self.boxes[:, i] for i in range(5)))
 
     def subset(self, keep) -> NearBoxes:
-        """The boxes selected by a mask or index array ``keep``."""
-        return NearBoxes(self.n[keep], self.a[keep], self.t[keep], self.boxes[keep], self.corners[keep])
+        """The boxes selected by a mask or index array ``keep`` (corners shared once computed)."""
+        part = NearBoxes(self.n[keep], self.a[keep], self.t[keep], self.boxes[keep], self.half_diagonal[keep])
+        if "corners" in self.__dict__:
+            part.__dict__["corners"] = self.corners[keep]
+        return part
 
 
 #: how far (cells) a fill reaches beyond its integer-vertex polygon: at most 0.5 for ``cv2.fillPoly`` and 0.943
@@ -447,7 +460,7 @@ def occupancy_hits(style: str, candidates: NearBoxes, centre: np.ndarray, radius
     N, T = centre.shape[:2]
     hits = np.zeros((N, T), bool)
     n_all, t_all, near_boxes = candidates.n, candidates.t, candidates.boxes
-    reach = 0.5 * np.hypot(near_boxes[:, 3], near_boxes[:, 4]) + radius[n_all, t_all] + 3 * g.dx
+    reach = candidates.half_diagonal + radius[n_all, t_all] + 3 * g.dx
     d = near_boxes[:, :2] - centre[n_all, t_all]
     near = (d * d).sum(1) < reach * reach
     n_idx, t_idx = n_all[near], t_all[near]
@@ -519,19 +532,21 @@ def to_float_pixels(xy: np.ndarray) -> np.ndarray:
 
 
 def _float_fill(shape, polygons, offsets) -> np.ndarray:
-    """PIL's ``polygon(fill=1, outline=1)`` of float-vertex polygons into one mode ``"1"`` image of ``shape``.
+    """PIL's ``polygon(fill=1, outline=1)`` of float-vertex polygons into one image of ``shape``.
 
     Polygon ``i`` is drawn at its image coordinates minus ``offsets[i]`` (integers: Pillow fills float
-    vertices exactly where an integer translation moves them).
+    vertices exactly where an integer translation moves them). The release draws into mode ``"1"``
+    images; Pillow rasterises polygons the same way in every mode, and reading a mode ``"L"`` image into
+    numpy is a copy where mode ``"1"`` is a bit-unpacking encoder (the tests check the pixels agree).
     """
     from PIL import Image, ImageDraw
 
-    image = Image.new("1", (int(shape[1]), int(shape[0])), 0)
+    image = Image.new("L", (int(shape[1]), int(shape[0])), 0)
     draw = ImageDraw.Draw(image)
     shifted = np.asarray(polygons, np.float64) - np.asarray(offsets, np.float64)[:, None, :]
     for flat in shifted.reshape(len(shifted), -1).tolist():                          # [c0, r0, c1, r1, ...]
         draw.polygon(flat, fill=1, outline=1)
-    return np.asarray(image, dtype=np.uint8) > 0
+    return np.asarray(image) > 0
 
 
 def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, pair_a: np.ndarray,

@@ -347,8 +347,9 @@ def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray
     steps = agent_boxes[:, :, 1:T + 1]
     dx = steps[..., 0] - xy[:, None, :, 0]
     dy = steps[..., 1] - xy[:, None, :, 1]
-    reach = 0.5 * np.hypot(steps[..., 3], steps[..., 4]) + NEIGHBOUR_M
-    return bev_raster.NearBoxes.of(steps, *np.nonzero(agent_valid[:, :, 1:T + 1] & (dx * dx + dy * dy < reach * reach)))
+    reach = 0.5 * np.hypot(agent_boxes[:, :, 0, 3], agent_boxes[:, :, 0, 4]) + NEIGHBOUR_M   # sizes are per agent
+    close = dx * dx + dy * dy < (reach * reach)[..., None]
+    return bev_raster.NearBoxes.of(steps, *np.nonzero(close & agent_valid[:, :, 1:T + 1]))
 
 
 def _candidates(near: bev_raster.NearBoxes, act: np.ndarray, xy: np.ndarray, centre: np.ndarray, radius,
@@ -381,7 +382,7 @@ def _exact_collisions(conv, xy, heading, agent_boxes, active, near, *, with_poin
         found = _candidates(near, act, xy, query, reach_extra, steps)
         n, t, boxes = found.n, found.t, found.boxes
         d2 = (boxes[:, 0] - query[n, t, 0]) ** 2 + (boxes[:, 1] - query[n, t, 1]) ** 2
-        close = d2 < (0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + reach_extra) ** 2
+        close = d2 < (found.half_diagonal + reach_extra) ** 2
         n, t, boxes = n[close], t[close], boxes[close]
         if n.size == 0:
             continue
@@ -402,6 +403,7 @@ def _raster_collisions(conv, xy, heading, agent_boxes, active, near, *, with_poi
     rc = bev_raster.footprint_cells(style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m)
     centre, radius = bev_raster.footprint_bounds(style, xy, heading, conv.ego_length_m, conv.ego_width_m,
                                                  conv.ego_offset_m)
+    near.corners                   # noqa: B018  (computed once per list, shared by every preset's subset)
     candidates = _candidates(near, act, xy, centre, radius + 3 * g.dx, steps)
     box = bev_raster.occupancy_hits(style, candidates, centre, radius,
                                     bev_raster.FootprintQueries(style, xy, heading, rc))

@@ -338,3 +338,17 @@ def test_pil_float_fill_sets_every_deep_pixel():
         if (~fill & (depth > 0)).any():
             deepest_unfilled = max(deepest_unfilled, float(depth[~fill & (depth > 0)].max()))
     assert 0.5 < deepest_unfilled < planning_timed.SURE_DEPTH_PX - 0.3
+
+
+def test_float_fill_in_mode_l_sets_the_pixels_of_mode_1():
+    # bev_raster._float_fill draws into mode "L" (fast to read); the release draws into mode "1"
+    from vatools.metrics import bev_raster
+
+    rng = np.random.default_rng(9)
+    for _ in range(300):
+        corners = planning_timed._corners(*rng.uniform(-6, 70, 2), rng.uniform(-np.pi, np.pi),
+                                          rng.uniform(0.2, 30), rng.uniform(0.2, 12))   # some across the border
+        image = Image.new("1", (64, 64), 0)
+        ImageDraw.Draw(image).polygon([tuple(p) for p in corners.tolist()], fill=1, outline=1)
+        np.testing.assert_array_equal(bev_raster._float_fill((64, 64), corners[None], [(0, 0)]),
+                                      np.asarray(image, np.uint8) > 0)
