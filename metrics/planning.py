@@ -48,6 +48,7 @@ the 1/2/3 s values. Collision values are fractions (tables multiply by 100).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -67,6 +68,8 @@ NUSCENES_CATEGORIES = (
     "vehicle.emergency.ambulance", "vehicle.emergency.police", "vehicle.motorcycle", "vehicle.trailer",
     "vehicle.truck",
 )
+#: the integer code of each category inside the metric (0: the padding name ``""``)
+CATEGORY_CODES = ("", *NUSCENES_CATEGORIES)
 YAW_MODES = ("none", "waypoint_deltas", "given")
 COLLISION_METHODS = ("exact", "raster")
 INVALID_POLICIES = ("drop", "mask_and_count", "mask_and_exclude", "clip_horizon")
@@ -294,14 +297,14 @@ def _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_time
         n, a = np.argwhere(used & ~(np.isfinite(a_size).all(-1) & (a_size > 0).all(-1)))[0]
         raise MetricError(f"agents['size']: sample {n}, agent {a} has size {a_size[n, a].tolist()} "
                           f"(shape {a_size.shape})")
-    unknown = set(cat.ravel().tolist()) - set(NUSCENES_CATEGORIES) - {""}
-    bad = np.isin(cat, list(unknown)) if unknown else np.zeros(cat.shape, bool)
-    bad |= (cat == "") & used
+    index = {name: i for i, name in enumerate(CATEGORY_CODES)}
+    codes = np.fromiter((index.get(c, -1) for c in cat.ravel().tolist()), np.int16, cat.size).reshape(cat.shape)
+    bad = (codes < 0) | ((codes == 0) & used)
     if bad.any():
         n, a = np.argwhere(bad)[0]
         raise MetricError(f"agents['category']: unknown category {cat[n, a]!r} at sample {n}, agent {a} "
                          f"(shape {cat.shape}); expected nuScenes names such as 'vehicle.car'")
-    return pred, gt, valid, yaws, (a_xy, a_yaw, a_size, cat, a_valid), ext
+    return pred, gt, valid, yaws, (a_xy, a_yaw, a_size, codes, a_valid), ext
 
 
 def _has(agents, key) -> bool:
@@ -312,11 +315,13 @@ def _has(agents, key) -> bool:
     return True
 
 
-def _agent_active(conv: PlanningConventions, cat, a_valid) -> np.ndarray:
-    """``(N, A, T+1)``: which agent boxes are obstacles at each step under ``conv``."""
-    obstacles = [c for c in set(cat.ravel().tolist()) if c and conv.counts_as_obstacle(c)]
-    is_obstacle = np.isin(cat, obstacles) if obstacles else np.zeros(cat.shape, bool)
-    active = a_valid & is_obstacle[..., None]
+def _agent_active(conv: PlanningConventions, codes, a_valid) -> np.ndarray:
+    """``(N, A, T+1)``: which agent boxes are obstacles at each step under ``conv``.
+
+    ``codes (N, A)``: the agents' categories as indices into :data:`CATEGORY_CODES`.
+    """
+    obstacle = np.array([bool(c) and conv.counts_as_obstacle(c) for c in CATEGORY_CODES])
+    active = a_valid & obstacle[codes][..., None]
     if conv.agent_steps == "seen_now":
         active &= a_valid[..., :1]
     elif conv.agent_steps == "tracked_from_now":
@@ -427,8 +432,10 @@ class _Checked:
     valid: np.ndarray
     pred_yaw: np.ndarray | None
     gt_yaw: np.ndarray | None
-    agent_boxes: np.ndarray      # (N, A, T+1, 5): x, y, yaw, length, width
-    category: np.ndarray
+    agent_xy: np.ndarray         # (N, A, T+1, 2)
+    agent_yaw: np.ndarray        # (N, A, T+1)
+    agent_size: np.ndarray       # (N, A, 2): length, width
+    category: np.ndarray         # (N, A) codes into CATEGORY_CODES
     agent_valid: np.ndarray
     gt_ext: np.ndarray           # (N, S, 2), S >= T: every GT step passed in (lookahead of the timed path)
     valid_ext: np.ndarray        # (N, S)
@@ -436,20 +443,24 @@ class _Checked:
 
     @classmethod
     def of(cls, pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_times_s=None) -> _Checked:
-        pred, gt, valid, (p_yaw, g_yaw), (a_xy, a_yaw, a_size, cat, a_valid), ext = _check_inputs(
-            pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T, gt_times_s)
-        size = np.broadcast_to(a_size[:, :, None, :], a_xy.shape)
-        boxes = np.concatenate([a_xy, a_yaw[..., None], size], -1)
-        return cls(pred, gt, valid, p_yaw, g_yaw, boxes, cat, a_valid, *ext)
+        pred, gt, valid, yaws, agent, ext = _check_inputs(pred_xy, gt_xy, gt_valid, agents, pred_yaw, gt_yaw, T,
+                                                          gt_times_s)
+        return cls(pred, gt, valid, *yaws, *agent, *ext)
+
+    @functools.cached_property
+    def agent_boxes(self) -> np.ndarray:
+        """``(N, A, T+1, 5)`` boxes ``(x, y, yaw, length, width)``, built on first use (per chunk: memory O(chunk))."""
+        size = np.broadcast_to(self.agent_size[:, :, None, :], self.agent_xy.shape)
+        return np.concatenate([self.agent_xy, self.agent_yaw[..., None], size], -1)
 
     def part(self, rows: slice, T: int) -> _Checked:
         """Samples ``rows``, truncated to ``T`` steps."""
         def cut(a, steps):
             return None if a is None else a[rows, :steps]
         return _Checked(cut(self.pred, T), cut(self.gt, T), cut(self.valid, T), cut(self.pred_yaw, T),
-                        cut(self.gt_yaw, T), self.agent_boxes[rows, :, :T + 1], self.category[rows],
-                        self.agent_valid[rows, :, :T + 1], self.gt_ext[rows], self.valid_ext[rows],
-                        None if self.gt_times is None else self.gt_times[rows])
+                        cut(self.gt_yaw, T), self.agent_xy[rows, :, :T + 1], self.agent_yaw[rows, :, :T + 1],
+                        self.agent_size[rows], self.category[rows], self.agent_valid[rows, :, :T + 1],
+                        self.gt_ext[rows], self.valid_ext[rows], None if self.gt_times is None else self.gt_times[rows])
 
 
 def _per_sample(conv: PlanningConventions, x: _Checked, cache: dict) -> dict:
@@ -533,8 +544,10 @@ def update_accumulators(accumulators, pred_xy, gt_xy, gt_valid, agents, *, pred_
     for start in range(0, max(N, 1), CHUNK):
         rows = slice(start, start + CHUNK)
         cache: dict = {}
+        chunk: dict[int, _Checked] = {}      # one view per horizon: its agent boxes are built once
         for acc, out in zip(accumulators, parts, strict=True):
-            part = x.part(rows, acc.conventions.num_steps)
+            T = acc.conventions.num_steps
+            part = chunk.setdefault(T, x.part(rows, T))
             out.append(acc._accumulate(_per_sample(acc.conventions, part, cache)))
     return [_concat(p) for p in parts]
 

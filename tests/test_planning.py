@@ -267,7 +267,7 @@ def naive_raster_hits(style, conv, xy, heading, agents_xy, agents_yaw, agents_si
 
 @pytest.mark.parametrize("preset", ["stp3_legacy", "uniad_legacy", "vad_legacy", "bevplanner_legacy"])
 def test_tiled_raster_equals_full_grid_reference(preset):
-    from vatools.metrics.planning import _agent_active, _neighbours, _raster_collisions
+    from vatools.metrics.planning import CATEGORY_CODES, _agent_active, _neighbours, _raster_collisions
 
     rng = np.random.default_rng(1)
     N, A = 12, 10
@@ -281,7 +281,7 @@ def test_tiled_raster_equals_full_grid_reference(preset):
     cats = np.array(["vehicle.car", "human.pedestrian.adult", "vehicle.truck"],
                     dtype=object)[rng.integers(3, size=(N, A))]
     valid = rng.random((N, A, T + 1)) < 0.85
-    active = _agent_active(conv, cats, valid)
+    active = _agent_active(conv, np.vectorize(CATEGORY_CODES.index)(cats), valid)
     boxes = np.concatenate([a_xy, a_yaw[..., None], np.broadcast_to(size[:, :, None], (N, A, T + 1, 2))], -1)
     h = heading if preset == "bevplanner_legacy" else None
     fast, _ = _raster_collisions(conv, xy, h, boxes, active, _neighbours(xy, boxes, valid), with_point=False)

@@ -159,8 +159,9 @@ def _checked(pred, gt, valid, times, agents_):
 
 
 def _active(agents_):
-    from vatools.metrics.planning import _agent_active
-    return _agent_active(CONV, np.asarray(agents_["category"], object), agents_["valid"])
+    from vatools.metrics.planning import CATEGORY_CODES, _agent_active
+    codes = np.vectorize(CATEGORY_CODES.index)(np.asarray(agents_["category"], object))
+    return _agent_active(CONV, codes, agents_["valid"])
 
 
 def test_interp_rows_is_np_interp():
