@@ -150,7 +150,9 @@ def _spread_degenerate(centred, w, raw, used):
     else:
         norm2 = np.where(used, norm2, 0.0)
         n = used.sum(-1)
-    return spread <= n * REL_TOL ** 2 * norm2.max(-1), spread
+    # the points' axis first (one copy): numpy reduces a short trailing axis ~8x slower than a leading one
+    largest = np.ascontiguousarray(np.moveaxis(norm2, -1, 0)).max(0)
+    return spread <= n * REL_TOL ** 2 * largest, spread
 
 
 def umeyama(src, dst, *, with_scale: bool = True, weights=None) -> UmeyamaResult:
@@ -303,7 +305,9 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
 
 def _rotation_2d(theta):
     c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    R = np.empty((*np.shape(theta), 2, 2))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
+    return R
 
 
 def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
@@ -312,7 +316,7 @@ def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
     D = src.shape[-1]
     batch = src.shape[:-2]
     n = used.sum(-1) if used is not None else np.full(batch, src.shape[-2])
-    W = w.sum(-1)
+    W = w.sum(-1) if weights is not None else n.astype(np.float64)
     flags = np.zeros(batch, np.int64)
     eye = np.broadcast_to(np.eye(D), (*batch, D, D))
     s = np.ones(batch)
