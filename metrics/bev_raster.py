@@ -370,50 +370,58 @@ class ProbeQueries:
         return corners.astype(np.int64)
 
 
-def sure_outcomes(polys: np.ndarray, quad: np.ndarray, margin: np.ndarray | float, cells: np.ndarray,
-                  reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs whose raster outcome geometry alone decides: ``(surely hit, surely missed)``, each ``(K,)``.
+def separated(polys: np.ndarray, quad: np.ndarray, margin: np.ndarray | float, reach: float) -> np.ndarray:
+    """``(K,)``: whether a separating axis keeps polygons apart from quadrilaterals, both grown.
 
     Args:
-        polys: ``(K, 4, 2)`` integer polygon vertices ``(col, row)`` (:func:`label_vertices`).
-        quad: ``(K, 4, 2)`` a convex quadrilateral ``(row, col)`` holding the query's cells within ``margin``.
-        margin: per-axis margin (cells) of ``quad``, scalar or ``(K,)``.
-        cells: ``(K, m, 2)`` some actual query cells ``(row, col)``.
-        reach: how far the fill may reach beyond the polygon (:data:`FILL_REACH`).
+        polys: ``(K, 4, 2)`` polygon vertices ``(col, row)``, grown by ``reach`` (Euclidean).
+        quad: ``(K, 4, 2)`` quadrilateral vertices ``(row, col)`` in cyclic order.
+        margin: how far (cells, per axis) the quadrilateral is grown, scalar or ``(K,)``.
+        reach: how far (cells) a fill may reach beyond the polygon.
 
-    Missed: a separating axis (the polygon's edge normals and the quadrilateral's) keeps the polygon
-    grown by ``reach`` apart from the quadrilateral grown by ``margin``. Hit: the polygon is strictly convex
-    and one of ``cells`` lies inside it or on its boundary. Integer vertices and cells make both tests of
-    the hit exact.
+    The axes tried are the edge normals of both (any axis that separates proves the sets disjoint).
     """
     # vertex-major (4, K) components: numpy reduces over a short leading axis much faster than a trailing one
     pc, pr = np.ascontiguousarray(polys.transpose(2, 1, 0), dtype=np.float64)         # (4, K) col, row
     qr, qc = np.ascontiguousarray(quad.transpose(2, 1, 0), dtype=np.float64)
-    er, ec = np.roll(pr, -1, 0) - pr, np.roll(pc, -1, 0) - pc                         # polygon edges
+    er, ec = np.roll(pr, -1, 0) - pr, np.roll(pc, -1, 0) - pc
     margin = np.asarray(margin, np.float64)
     apart = np.zeros(len(polys), bool)
     axes = [(ec[i], -er[i]) for i in range(4)] + [(qc[i + 1] - qc[i], qr[i] - qr[i + 1]) for i in range(2)]
-    for ar, ac in axes:                                # separating axes: normals of both quadrilaterals
+    for ar, ac in axes:
         p_proj = ar * pr + ac * pc
         q_proj = ar * qr + ac * qc
         grow = reach * np.hypot(ar, ac) + margin * (np.abs(ar) + np.abs(ac))
         apart |= (q_proj.max(0) + grow < p_proj.min(0)) | (p_proj.max(0) + grow < q_proj.min(0))
+    return apart
+
+
+def closed_contains(polys: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``(K, m)``: whether integer ``points (K, m, 2)`` lie in or on strictly convex integer ``polys (K, 4, 2)``.
+
+    Both ``(col, row)``. A polygon that is not strictly convex (degenerate, crossed) contains nothing here.
+    Integer coordinates make every cross product, hence the answer, exact.
+    """
+    pc, pr = np.ascontiguousarray(polys.transpose(2, 1, 0), dtype=np.float64)         # (4, K)
+    er, ec = np.roll(pr, -1, 0) - pr, np.roll(pc, -1, 0) - pc
     turn = er * np.roll(ec, -1, 0) - ec * np.roll(er, -1, 0)
     sign = np.sign(turn[0])
     convex = (turn * sign > 0).all(0)
-    cr, cc = np.ascontiguousarray(cells.transpose(2, 1, 0), dtype=np.float64)        # (m, K)
-    inside = np.ones(cr.shape, bool)
-    for i in range(4):                                 # on the inner side of every edge (exact integer crosses)
-        inside &= sign * (er[i] * (cc - pc[i]) - ec[i] * (cr - pr[i])) >= 0
-    return convex & inside.any(0) & ~apart, apart
+    xc, xr = np.ascontiguousarray(points.transpose(2, 1, 0), dtype=np.float64)       # (m, K)
+    inside = np.broadcast_to(convex, xc.shape).copy()
+    for i in range(4):                                 # on the inner side of every edge
+        inside &= sign * (er[i] * (xc - pc[i]) - ec[i] * (xr - pr[i])) >= 0
+    return inside.T
 
 
 def decided_pairs(style: str, queries: FootprintQueries | ProbeQueries, n: np.ndarray, t: np.ndarray,
                   corners: np.ndarray, polys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(surely hit, surely missed)`` ``(K,)`` of query ``(n, t)`` (corner cells ``corners``) against ``polys``.
 
-    The query cells tried for a hit are those nearest to the polygon's centroid, to the midpoints between
-    the centroid and each vertex, and to the query's own centre (see :func:`sure_outcomes`).
+    Missed: :func:`separated` with the fill's reach. Hit: a query cell the fill surely sets, a vertex or a
+    cell in or on the (strictly convex) polygon. The query cells tried are those nearest to the polygon's
+    vertices, to its centroid, to the midpoints between the centroid and each vertex, to the query's own
+    centre and to the middle of the overlap.
     """
     quad, margin, holds = queries.hull(corners)
     p = polys[..., ::-1].astype(np.float64)
@@ -423,9 +431,10 @@ def decided_pairs(style: str, queries: FootprintQueries | ProbeQueries, n: np.nd
     overlap_mid = near_vertices.mean(1, keepdims=True)
     targets = np.concatenate([mid, (mid + p) / 2, quad.mean(1)[:, None], overlap_mid, (overlap_mid + mid) / 2], 1)
     cells = queries.cells_towards(n, t, corners, targets)                               # (K, 8, 2) row, col
-    hit, miss = sure_outcomes(polys, quad, margin, cells, PIL_FILL_REACH if style in PIL_STYLES else FILL_REACH)
-    vertex_read = (near_vertices == p).all(-1).any(-1)        # a vertex (always filled) is a query cell
-    return hit | vertex_read, miss & holds
+    hit = closed_contains(polys, cells[..., ::-1]).any(1)
+    hit |= (near_vertices == p).all(-1).any(-1)               # a vertex (always filled) is a query cell
+    miss = separated(polys, quad, margin, PIL_FILL_REACH if style in PIL_STYLES else FILL_REACH)
+    return hit & ~miss, miss & holds
 
 
 def occupancy_hits(style: str, candidates: NearBoxes, centre: np.ndarray, radius: np.ndarray,
@@ -449,7 +458,7 @@ def occupancy_hits(style: str, candidates: NearBoxes, centre: np.ndarray, radius
 
     Equivalent to drawing every active box of a (sample, step) into its own full grid with one
     ``fillPoly`` call per box and reading the query cells, but only the boxes geometry cannot decide are
-    drawn: a conservative metric-distance test, the exact cell bounding-box test and :func:`sure_outcomes`
+    drawn: a conservative metric-distance test, the exact cell bounding-box test and :func:`decided_pairs`
     come first; the rest go through the real ``fillPoly`` into a private tile of a shared canvas (one call
     draws at most one box per tile, so overlapping boxes unite instead of cancelling under fillPoly's
     even-odd rule).
@@ -547,6 +556,37 @@ def _float_fill(shape, polygons, offsets) -> np.ndarray:
     for flat in shifted.reshape(len(shifted), -1).tolist():                          # [c0, r0, c1, r1, ...]
         draw.polygon(flat, fill=1, outline=1)
     return np.asarray(image) > 0
+
+
+#: how far (pixels) PIL's ``polygon(fill=1, outline=1)`` reaches beyond its integer-vertex polygon, with margin
+#: (0.82 at most over 3,000 random boxes; the tests check it)
+PIL_OUTLINE_REACH = 1.25
+
+
+def float_pil_decided(ego: np.ndarray, agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(surely overlapping, surely apart)`` ``(K,)`` of the PIL fills of two float-vertex polygons.
+
+    ``ego``, ``agents``: ``(K, 4, 2)`` image coordinates (:func:`to_float_pixels`), filled with PIL's
+    ``polygon(fill=1, outline=1)``.
+
+    Pillow truncates float vertices toward zero before it draws (the tests check this), so each fill is
+    that of an integer polygon: it sets that polygon's vertices, every lattice point in or on it when it is
+    strictly convex, and nothing farther than :data:`PIL_OUTLINE_REACH` from it. Overlapping: a lattice
+    point both fills set (the vertices of each, and the rounded middles between the polygons, tried against
+    the other). Apart: the integer polygons are farther apart than both reaches. Only pairs drawn whole
+    inside the image are decided; the others are False in both.
+    """
+    e, a = np.trunc(ego), np.trunc(agents)
+    whole = ((e >= 0) & (e <= FLOAT_PIL_SIZE - 1)).all((1, 2)) & ((a >= 0) & (a <= FLOAT_PIL_SIZE - 1)).all((1, 2))
+    e_mid, a_mid = e.mean(1, keepdims=True), a.mean(1, keepdims=True)
+    both = np.rint((e_mid + a_mid) / 2)
+    points = np.concatenate([e, a, both, np.rint((both + e_mid) / 2), np.rint((both + a_mid) / 2)], 1)
+    in_e, in_a = closed_contains(e, points), closed_contains(a, points)
+    in_e[:, :4] = True
+    in_a[:, 4:8] = True
+    hit = (in_e & in_a).any(1) & whole
+    apart = separated(a, e[..., ::-1], 0.0, 2 * PIL_OUTLINE_REACH) & whole
+    return hit, apart
 
 
 def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, pair_a: np.ndarray,

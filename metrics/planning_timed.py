@@ -35,10 +35,8 @@ TIME_EPS = 1e-6
 PRUNE_M = 4 * bev_raster.FLOAT_PIL_DX
 #: boxes overlapping by more than this on every side surely share a pixel (three pixels)
 SURE_M = 3 * bev_raster.FLOAT_PIL_DX
-#: PIL's float-vertex fill (with outline) sets every pixel whose index point (column, row) lies this deep
-#: inside the polygon (the deepest unfilled one over 3,000 random boxes lies 0.97 px inside; the tests
-#: check the rule)
-SURE_DEPTH_PX = 1.5
+#: decide pairs by their truncated vertices (:func:`bev_raster.float_pil_decided`) before drawing them
+DECIDE_BY_VERTICES = True
 
 
 def interp_rows(xp: np.ndarray, fp: np.ndarray, have: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,37 +92,6 @@ def _corners(cx, cy, yaw, length, width) -> np.ndarray:
     return np.stack([x, y], -1)
 
 
-def _deep_pixel_shared(centre: np.ndarray, heading: np.ndarray, length: float, width: float,
-                       boxes: np.ndarray) -> np.ndarray:
-    """``(K,)``: whether a pixel index point lies :data:`SURE_DEPTH_PX` inside both the ego box and ``boxes``.
-
-    The points tried: the agent's centre and the mean of its corners, each clamped into the ego box shrunk by
-    that depth (ego frame, then rounded to the nearest index point of the image).
-    """
-    dx = bev_raster.FLOAT_PIL_DX
-    depth = SURE_DEPTH_PX * dx
-    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    pts = np.concatenate([boxes[:, None, :2], _corners(*(boxes[:, i] for i in range(5)))], 1) - centre[:, None]
-    u, v = c * pts[..., 0] + s * pts[..., 1], -s * pts[..., 0] + c * pts[..., 1]       # ego frame (K, 5)
-    hl, hw = max(length / 2 - depth, 0.0), max(width / 2 - depth, 0.0)
-    u, v = np.clip(u, -hl, hl), np.clip(v, -hw, hw)
-    u = np.stack([u[:, 0], u[:, 1:].mean(1)], 1)
-    v = np.stack([v[:, 0], v[:, 1:].mean(1)], 1)
-    world = np.stack([centre[:, None, 0] + c * u - s * v, centre[:, None, 1] + s * u + c * v], -1)
-    index = np.rint(bev_raster.to_float_pixels(world))                                   # (K, 2, 2) col, row
-    point = index * dx - bev_raster.FLOAT_PIL_SIZE * dx / 2                              # back to metres
-
-    def depth_in(bx, by, yaw, half_l, half_w):
-        cb, sb = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        px, py = point[..., 0] - bx[:, None], point[..., 1] - by[:, None]
-        return np.minimum(half_l[:, None] - np.abs(cb * px + sb * py), half_w[:, None] - np.abs(-sb * px + cb * py))
-
-    k = len(boxes)
-    ego = depth_in(centre[:, 0], centre[:, 1], heading, np.full(k, length / 2), np.full(k, width / 2))
-    agent = depth_in(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3] / 2, boxes[:, 4] / 2)
-    return ((ego >= depth) & (agent >= depth)).any(1)
-
-
 def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.ndarray,
                     active: np.ndarray) -> np.ndarray:
     """``(N, T)``: whether the ego box at each scored step's point collides (rules in the module docstring).
@@ -133,8 +100,8 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
     whose outcome geometry cannot decide are drawn: PIL fills no pixel farther than a pixel from its polygon,
     so boxes more than :data:`PRUNE_M` apart share no pixel; and boxes that still overlap with
     :data:`SURE_M` cut from every side share a point whose whole pixel lies inside both polygons, which both
-    fills hold, as do boxes with a pixel index point :data:`SURE_DEPTH_PX` inside both (when the ego box
-    lies wholly inside the image, so nothing is clipped).
+    fills hold (when the ego box lies wholly inside the image, so nothing is clipped); then
+    :func:`bev_raster.float_pil_decided` settles most of the rest from the vertices PIL actually draws.
     """
     N, T = scored.shape
     heading = release_headings(np.where(scored[..., None], xy, np.nan), conv.min_step_m)
@@ -161,21 +128,25 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
     sure = inside & (inner[:, 3] > 0) & (inner[:, 4] > 0) & boxes_overlap(ego_box(-SURE_M), inner)
     out[n[sure], t[sure]] = True
     rest = ~out[n, t]
-    n, a, t, inside = n[rest], a[rest], t[rest], inside[rest]
-    deep = inside & _deep_pixel_shared(centre[n, t], heading[n, t], conv.ego_length_m, conv.ego_width_m,
-                                       steps[n, a, t])
-    out[n[deep], t[deep]] = True
-    rest = ~out[n, t]
     n, a, t = n[rest], a[rest], t[rest]
     if n.size == 0:
         return out
-    queries, pair_q = np.unique(n * T + t, return_inverse=True)
-    qn, qt = queries // T, queries % T
-    ego = _corners(centre[qn, qt, 0], centre[qn, qt, 1], heading[qn, qt], conv.ego_length_m, conv.ego_width_m)
     box = steps[n, a, t]
-    others = _corners(box[:, 0], box[:, 1], box[:, 2], box[:, 3], box[:, 4])
-    hits = bev_raster.float_pil_overlaps(bev_raster.to_float_pixels(ego), bev_raster.to_float_pixels(others),
-                                         pair_q, np.arange(len(n)))
+    ego_px = bev_raster.to_float_pixels(_corners(centre[n, t, 0], centre[n, t, 1], heading[n, t],
+                                                 conv.ego_length_m, conv.ego_width_m))
+    agent_px = bev_raster.to_float_pixels(_corners(box[:, 0], box[:, 1], box[:, 2], box[:, 3], box[:, 4]))
+    if DECIDE_BY_VERTICES:
+        hit, apart = bev_raster.float_pil_decided(ego_px, agent_px)
+    else:
+        hit = apart = np.zeros(len(n), bool)
+    out[n[hit], t[hit]] = True
+    rest = ~out[n, t] & ~apart
+    n, t, ego_px, agent_px = n[rest], t[rest], ego_px[rest], agent_px[rest]
+    if n.size == 0:
+        return out
+    queries, first, pair_q = np.unique(n * T + t, return_index=True, return_inverse=True)
+    qn, qt = queries // T, queries % T
+    hits = bev_raster.float_pil_overlaps(ego_px[first], agent_px, pair_q, np.arange(len(n)))
     out[qn[hits], qt[hits]] = True
     return out
 

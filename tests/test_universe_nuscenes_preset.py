@@ -296,8 +296,8 @@ def test_aggregation_is_the_mean_over_the_tokens_that_count():
 
 def test_geometric_prune_and_shortcut_change_nothing(monkeypatch):
     # road-like scenes (cars in three lanes, many GT collisions): with the prune (boxes > 0.4 m apart) and the
-    # shortcuts (boxes overlapping by > 0.3 m, a pixel 1.5 px inside both) switched off every candidate pair is
-    # drawn by PIL; same results
+    # shortcuts (boxes overlapping by > 0.3 m, the truncated vertices' rules) switched off every candidate pair
+    # is drawn by PIL; same results
     rng = np.random.default_rng(5)
     n, A = 150, 20
     speed = rng.uniform(0, 12, (n, 1))
@@ -313,32 +313,68 @@ def test_geometric_prune_and_shortcut_change_nothing(monkeypatch):
     fast = planning_timed.per_sample(CONV, _checked(pred, gt, None, times, agents_), _active(agents_))
     monkeypatch.setattr(planning_timed, "PRUNE_M", 1e3)          # every pair overlaps the grown ego box
     monkeypatch.setattr(planning_timed, "SURE_M", 1e3)           # no shrunk box has a positive size
-    monkeypatch.setattr(planning_timed, "SURE_DEPTH_PX", 1e3)    # no pixel lies that deep inside a box
+    monkeypatch.setattr(planning_timed, "DECIDE_BY_VERTICES", False)   # no decision from the drawn vertices
     slow = planning_timed.per_sample(CONV, _checked(pred, gt, None, times, agents_), _active(agents_))
     assert fast["box_collision"].sum() > 25 and fast["gt_box_collision"].sum() > 50
     np.testing.assert_array_equal(fast["box_collision"], slow["box_collision"])
     np.testing.assert_array_equal(fast["gt_box_collision"], slow["gt_box_collision"])
 
 
-def test_pil_float_fill_sets_every_deep_pixel():
-    # the rule behind planning_timed.SURE_DEPTH_PX: PIL's fill (outline 1) of a float-vertex box sets the pixel
-    # of every index point (column, row) at least that deep inside it; random boxes of 0.3-20 px at any angle
+def _random_boxes_px(rng, k, lo, hi):
+    """``(k, 4, 2)`` float corners (pixels) of boxes 0.2-24 x 0.2-12 px at any angle, centres in [lo, hi)."""
+    return np.stack([planning_timed._corners(*rng.uniform(lo, hi, 2), rng.uniform(-np.pi, np.pi),
+                                             rng.uniform(0.2, 24), rng.uniform(0.2, 12)) for _ in range(k)])
+
+
+def test_pil_draws_float_vertices_truncated_toward_zero():
+    # the premise of bev_raster.float_pil_decided: the same pixels as the vertices cast to int, also across
+    # the border (negative coordinates truncate upwards)
     from vatools.metrics import bev_raster
 
     rng = np.random.default_rng(8)
-    rows, cols = np.mgrid[0:48, 0:48]
-    deepest_unfilled = 0.0
-    for _ in range(400):
-        length, width, yaw = rng.uniform(0.3, 20), rng.uniform(0.3, 12), rng.uniform(-np.pi, np.pi)
-        centre = rng.uniform(18, 30, 2)
-        corners = planning_timed._corners(centre[0], centre[1], yaw, length, width)
-        fill = bev_raster._float_fill((48, 48), corners[None], [(0, 0)])
-        c, s = np.cos(yaw), np.sin(yaw)
-        px, py = cols - centre[0], rows - centre[1]
-        depth = np.minimum(length / 2 - np.abs(c * px + s * py), width / 2 - np.abs(-s * px + c * py))
-        if (~fill & (depth > 0)).any():
-            deepest_unfilled = max(deepest_unfilled, float(depth[~fill & (depth > 0)].max()))
-    assert 0.5 < deepest_unfilled < planning_timed.SURE_DEPTH_PX - 0.3
+    for corners in _random_boxes_px(rng, 300, -6, 70):
+        np.testing.assert_array_equal(bev_raster._float_fill((64, 64), corners[None], [(0, 0)]),
+                                      bev_raster._float_fill((64, 64), np.trunc(corners)[None], [(0, 0)]))
+
+
+def test_pil_outline_fill_rules_of_integer_polygons():
+    # what float_pil_decided relies on, for fill=1, outline=1 on integer vertices: every vertex and every
+    # lattice point in or on a strictly convex polygon is set, and nothing is set farther than
+    # PIL_OUTLINE_REACH (less its 0.25 px margin) from the polygon
+    from shapely import Point, Polygon
+
+    from vatools.metrics import bev_raster
+
+    rng = np.random.default_rng(4)
+    reach = 0.0
+    rows, cols = np.mgrid[0:64, 0:64]
+    lattice = np.stack([cols.ravel(), rows.ravel()], -1)[None]
+    for corners in _random_boxes_px(rng, 300, 20, 44):
+        v = np.trunc(corners)
+        fill = bev_raster._float_fill((64, 64), v[None], [(0, 0)])
+        assert fill[v[:, 1].astype(int), v[:, 0].astype(int)].all()
+        closed = bev_raster.closed_contains(v[None], lattice)[0].reshape(64, 64)
+        assert fill[closed].all()
+        hull = Polygon(v).convex_hull
+        r, c = np.nonzero(fill)
+        reach = max(reach, max(hull.distance(Point(x, y)) for x, y in zip(c, r, strict=True)))
+    assert 0.3 < reach <= bev_raster.PIL_OUTLINE_REACH - 0.25
+
+
+def test_vertex_decisions_agree_with_drawing():
+    # float_pil_decided's sure overlaps share a drawn pixel and its sure separations share none; pairs of
+    # boxes placed a few pixels apart, so that many are near the boundary
+    from vatools.metrics import bev_raster
+
+    rng = np.random.default_rng(6)
+    ego = _random_boxes_px(rng, 400, 30, 34) + 470
+    agents = ego.mean(1, keepdims=True) + _random_boxes_px(rng, 400, -14, 14) - 0.0
+    hit, apart = bev_raster.float_pil_decided(ego, agents)
+    truth = np.array([(bev_raster._float_fill((1000, 1000), e[None], [(0, 0)])
+                       & bev_raster._float_fill((1000, 1000), a[None], [(0, 0)])).any()
+                      for e, a in zip(ego, agents, strict=True)])
+    assert truth[hit].all() and not truth[apart].any()
+    assert hit.any() and apart.any() and (hit | apart).mean() > 0.7
 
 
 def test_float_fill_in_mode_l_sets_the_pixels_of_mode_1():
