@@ -219,12 +219,23 @@ def cells_to_ego(style: str, cells: np.ndarray) -> np.ndarray:
     return np.stack([x, y], -1)
 
 
+# reductions over the 4 vertices of (..., 4, 2) arrays, slice by slice: numpy reduces short axes slowly
+
 def _min4(a):
     return np.minimum(np.minimum(a[..., 0, :], a[..., 1, :]), np.minimum(a[..., 2, :], a[..., 3, :]))
 
 
 def _max4(a):
     return np.maximum(np.maximum(a[..., 0, :], a[..., 1, :]), np.maximum(a[..., 2, :], a[..., 3, :]))
+
+
+def _mean4(a):
+    return (a[..., 0, :] + a[..., 1, :] + a[..., 2, :] + a[..., 3, :]) / 4
+
+
+def _extent(cells):
+    """Row/column minima and maxima ``(P, 2)`` of ``(P, c, 2)`` cells (c = 4 corners or 1 probe)."""
+    return (_min4(cells), _max4(cells)) if cells.shape[1] == 4 else (cells.min(1), cells.max(1))
 
 
 def footprint_bounds(style: str, xy: np.ndarray, heading: np.ndarray | None, length: float, width: float,
@@ -332,8 +343,8 @@ class FootprintQueries:
     def cells_towards(self, n, t, corners: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """``(P, m, 2)`` footprint cells of queries ``(n, t)`` near ``targets (P, m, 2)`` (row, col)."""
         if self.style != "bevplanner":   # the full rectangle of the corners: clamp into it
-            lo, hi = corners.min(1)[:, None], corners.max(1)[:, None]
-            return np.clip(np.rint(targets), lo, hi).astype(np.int64)
+            lo, hi = _extent(corners)
+            return np.clip(np.rint(targets), lo[:, None], hi[:, None]).astype(np.int64)
         g = grid_of(self.style)
         shift = g.bx / g.dx
         # invert the rotation of ego_cells (row = lateral, col = forward) to the nearest offsets, then
@@ -366,8 +377,8 @@ class ProbeQueries:
         return np.repeat(corners, 4, 1).astype(np.float64), 0.0, np.ones(len(corners), bool)
 
     def cells_towards(self, n, t, corners: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """The probed cell itself, whatever the targets."""
-        return corners.astype(np.int64)
+        """The probed cell itself for every target: ``(P, m, 2)``."""
+        return np.broadcast_to(corners.astype(np.int64), (*targets.shape[:2], 2))
 
 
 def separated(polys: np.ndarray, quad: np.ndarray, margin: np.ndarray | float, reach: float) -> np.ndarray:
@@ -425,11 +436,11 @@ def decided_pairs(style: str, queries: FootprintQueries | ProbeQueries, n: np.nd
     """
     quad, margin, holds = queries.hull(corners)
     p = polys[..., ::-1].astype(np.float64)
-    mid = p.mean(1, keepdims=True)
+    mid = _mean4(p)[:, None]
     # the footprint cells nearest the vertices bound the overlap; their mean is a good guess at its middle
     near_vertices = queries.cells_towards(n, t, corners, p)
-    overlap_mid = near_vertices.mean(1, keepdims=True)
-    targets = np.concatenate([mid, (mid + p) / 2, quad.mean(1)[:, None], overlap_mid, (overlap_mid + mid) / 2], 1)
+    overlap_mid = _mean4(near_vertices)[:, None]
+    targets = np.concatenate([mid, (mid + p) / 2, _mean4(quad)[:, None], overlap_mid, (overlap_mid + mid) / 2], 1)
     cells = queries.cells_towards(n, t, corners, targets)                               # (K, 8, 2) row, col
     hit = closed_contains(polys, cells[..., ::-1]).any(1)
     hit |= (near_vertices == p).all(-1).any(-1)               # a vertex (always filled) is a query cell
@@ -479,7 +490,7 @@ def occupancy_hits(style: str, candidates: NearBoxes, centre: np.ndarray, radius
     pairs, pair_of = np.unique(pair_key, return_inverse=True)
     pn, pt = pairs // T, pairs % T
     extremes = queries.corners(pn, pt)                                          # (P, c, 2)
-    q_lo, q_hi = extremes.min(1), extremes.max(1)                               # (P, 2) row, col
+    q_lo, q_hi = _extent(extremes)                                              # (P, 2) row, col
     polys = label_vertices(style, candidates.corners[near])                     # (K, 4, 2) col, row
     p_lo, p_hi = _min4(polys)[:, ::-1], _max4(polys)[:, ::-1]                      # (K, 2) row, col
     ql, qh = q_lo[pair_of], q_hi[pair_of]
