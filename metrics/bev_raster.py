@@ -286,6 +286,15 @@ class NearBoxes:
 
         return box_corners(*(self.boxes[:, i] for i in range(5)))
 
+    @classmethod
+    def concat(cls, first: NearBoxes, second: NearBoxes) -> NearBoxes:
+        """The boxes of ``first`` then those of ``second``."""
+        out = cls(*(np.concatenate([getattr(first, k), getattr(second, k)])
+                    for k in ("n", "a", "t", "boxes", "half_diagonal")))
+        if "corners" in first.__dict__:
+            out.__dict__["corners"] = np.concatenate([first.corners, second.corners])
+        return out
+
     def subset(self, keep) -> NearBoxes:
         """The boxes selected by a mask or index array ``keep`` (corners shared once computed)."""
         part = NearBoxes(self.n[keep], self.a[keep], self.t[keep], self.boxes[keep], self.half_diagonal[keep])

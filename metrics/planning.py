@@ -338,9 +338,10 @@ def _headings(conv: PlanningConventions, xy, given):
 
 
 #: every collision test starts from the valid agent boxes whose disc comes within this distance of the
-#: waypoint (one list per trajectory, shared by the presets); a test that must look farther (a VAD point
-#: probe with the anchor's offset bug, an ego box longer than ~10 m) scans every box instead
-NEIGHBOUR_M = 8.0
+#: waypoint (one list per trajectory, shared by the presets); a query that must look farther (a VAD point
+#: probe with the anchor's offset bug, a footprint clipped at the grid's border, an ego box longer than
+#: ~7 m) scans every box of its own (sample, step) instead
+NEIGHBOUR_M = 6.0
 
 
 def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray) -> bev_raster.NearBoxes:
@@ -361,14 +362,16 @@ def _candidates(near: bev_raster.NearBoxes, act: np.ndarray, xy: np.ndarray, cen
                 steps: np.ndarray) -> bev_raster.NearBoxes:
     """The active boxes ``act (N, A, T)`` a test around ``centre (N, T, 2)`` with query ``radius`` may touch.
 
-    ``near`` (:func:`_neighbours` of ``xy``) holds them all when every query disc lies within
-    :data:`NEIGHBOUR_M` of its waypoint (triangle inequality); otherwise every active box of ``steps
-    (N, A, T, 5)`` is returned.
+    ``near`` (:func:`_neighbours` of ``xy``) holds them all for a query whose disc lies within
+    :data:`NEIGHBOUR_M` of its waypoint (triangle inequality); the few queries that reach farther get every
+    active box of their (sample, step) from ``steps (N, A, T, 5)``.
     """
     need = np.hypot(centre[..., 0] - xy[..., 0], centre[..., 1] - xy[..., 1]) + radius
-    if need.size == 0 or float(need.max()) < NEIGHBOUR_M - 1e-6:
-        return near.subset(act[near.n, near.a, near.t])
-    return bev_raster.NearBoxes.of(steps, *np.nonzero(act))
+    far = need >= NEIGHBOUR_M - 1e-6
+    found = near.subset(act[near.n, near.a, near.t] & ~far[near.n, near.t])
+    if not far.any():
+        return found
+    return bev_raster.NearBoxes.concat(found, bev_raster.NearBoxes.of(steps, *np.nonzero(act & far[:, None, :])))
 
 
 def _exact_collisions(conv, xy, heading, agent_boxes, active, near, *, with_point: bool = True):
