@@ -98,15 +98,22 @@ def _pil_footprint(length: float, width: float, offset: float) -> np.ndarray:
     return np.stack([rows, cols], -1).astype(np.int64)      # (forward index, lateral index)
 
 
+@functools.lru_cache(maxsize=64)
 def footprint_cells(style: str, length: float, width: float, offset: float) -> np.ndarray:
-    """``(C, 2)`` footprint cells ``(forward index, lateral index)`` of the ego rectangle at the origin."""
+    """``(C, 2)`` footprint cells ``(forward index, lateral index)`` of the ego rectangle at the origin.
+
+    Computed once per footprint and returned read-only (the PIL footprint is a drawing).
+    """
     if style in PIL_STYLES:
-        return _pil_footprint(length, width, offset)
-    g = grid_of(style)
-    f = _strict_inside_cells((-length / 2 + offset - g.bx) / g.dx, (length / 2 + offset - g.bx) / g.dx)
-    lat = _strict_inside_cells((-width / 2 - g.bx) / g.dx, (width / 2 - g.bx) / g.dx)
-    ff, ll = np.meshgrid(f, lat, indexing="ij")
-    return np.stack([ff.ravel(), ll.ravel()], -1)
+        cells = _pil_footprint(length, width, offset)
+    else:
+        g = grid_of(style)
+        f = _strict_inside_cells((-length / 2 + offset - g.bx) / g.dx, (length / 2 + offset - g.bx) / g.dx)
+        lat = _strict_inside_cells((-width / 2 - g.bx) / g.dx, (width / 2 - g.bx) / g.dx)
+        ff, ll = np.meshgrid(f, lat, indexing="ij")
+        cells = np.stack([ff.ravel(), ll.ravel()], -1)
+    cells.flags.writeable = False
+    return cells
 
 
 def footprint_corner_cells(rc: np.ndarray) -> np.ndarray:
