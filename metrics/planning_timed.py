@@ -108,9 +108,11 @@ def step_collisions(conv, xy: np.ndarray, scored: np.ndarray, agent_boxes: np.nd
     c, s = np.cos(heading), np.sin(heading)
     centre = np.stack([xy[..., 0] + conv.ego_offset_m * c, xy[..., 1] + conv.ego_offset_m * s], -1)
     steps, act = agent_boxes[:, :, 1:T + 1], active[:, :, 1:T + 1] & scored[:, None, :]
-    reach = 0.5 * np.hypot(steps[..., 3], steps[..., 4]) + 0.5 * np.hypot(conv.ego_length_m, conv.ego_width_m)
+    # an agent's size is the same at every step: its reach is (N, A)
+    reach = (0.5 * np.hypot(agent_boxes[:, :, 0, 3], agent_boxes[:, :, 0, 4])
+             + 0.5 * np.hypot(conv.ego_length_m, conv.ego_width_m) + PRUNE_M)
     d2 = (steps[..., 0] - centre[:, None, :, 0]) ** 2 + (steps[..., 1] - centre[:, None, :, 1]) ** 2
-    n, a, t = np.nonzero(act & (d2 < (reach + PRUNE_M) ** 2))
+    n, a, t = np.nonzero(act & (d2 < (reach * reach)[..., None]))
     out = np.zeros((N, T), bool)
 
     def ego_box(margin):                         # (K, 5) ego boxes of the pairs, grown by ``margin`` per side
