@@ -3,9 +3,10 @@
     python benchmarks/planning_bench.py [--samples 6019] [--agents 32] [--repeats 3] [--large 100000]
 
 Three measurements, each interleaved with a warm-up and medians of ``--repeats`` (min-max, CPU time):
-  1. each preset alone (``open_loop_metrics``) and all five together (``open_loop_metrics_by_preset``,
-     which checks the inputs once and shares agent activity, headings and GT-pass collisions), on agents
-     scattered over the 100 m grid (``--agents`` per sample);
+  1. each preset alone (``open_loop_metrics``), all of them together and the first five together
+     (``open_loop_metrics_by_preset``, which checks the inputs once and shares agent activity, headings,
+     neighbour lists and GT-pass collisions), on agents scattered over the 100 m grid (``--agents`` per
+     sample);
   2. the same on road-like scenes: ~25 boxes per sample in lanes beside and ahead of the ego;
   3. all presets at ``--large`` samples, and the time per sample against (1): linear means a ratio near 1.
 The anchors' own metric code takes about 7 s (UniAD) to 77 s (BEV-Planner) at 6,019 samples (measured by
@@ -20,6 +21,8 @@ from _compare import compare, describe, threads_note
 
 from vatools.metrics.planning import PRESETS, open_loop_metrics, open_loop_metrics_by_preset
 
+#: the presets vatools had before the UNIVERSE release's two (the five the speed goal was first set for)
+FIRST_FIVE = ("vatools", "stp3_legacy", "uniad_legacy", "vad_legacy", "bevplanner_legacy")
 CATEGORIES = np.array(["vehicle.car", "vehicle.truck", "human.pedestrian.adult", "vehicle.bicycle",
                        "movable_object.barrier", "movable_object.trafficcone"], dtype=object)
 
@@ -70,13 +73,16 @@ def measure(label, inputs, repeats):
     cases = {p: (lambda p=p: open_loop_metrics(pred, gt, valid, agents, conventions=p, pred_yaw=pred_yaw))
              for p in PRESETS}
     cases["all presets, shared"] = lambda: open_loop_metrics_by_preset(pred, gt, valid, agents, pred_yaw=pred_yaw)
+    cases["first five, shared"] = lambda: open_loop_metrics_by_preset(pred, gt, valid, agents, pred_yaw=pred_yaw,
+                                                                     presets=FIRST_FIVE)
     res = compare(cases, repeats=repeats, pause=0.0)
     alone = sum(res[p]["median"] for p in PRESETS)
     print(f"{label}:")
     for name, r in res.items():
-        print(f"  {name:22s} {describe(r)}")
-    print(f"  sum of the presets alone {alone:.3f} s; shared {res['all presets, shared']['median']:.3f} s "
-          "(target < 1 s)")
+        print(f"  {name:24s} {describe(r)}")
+    shared, five = res["all presets, shared"]["median"], res["first five, shared"]["median"]
+    print(f"  sum of the presets alone {alone:.3f} s; all {len(PRESETS)} shared {shared:.3f} s, the first five "
+          f"shared {five:.3f} s (target < 1 s)")
     return res["all presets, shared"]["median"]
 
 
