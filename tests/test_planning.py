@@ -351,8 +351,9 @@ def test_fill_reach_margins():
         e = np.roll(v, -1, 0) - v
         turn = e[:, 0] * np.roll(e, -1, 0)[:, 1] - e[:, 1] * np.roll(e, -1, 0)[:, 0]
         rows, cols = np.mgrid[0:50, 0:50]
+        # on the inner side of every edge (unnormalised crosses: only their sign is used)
         depth = np.min([np.sign(turn[0]) * (e[i, 0] * (rows - v[i, 1]) - e[i, 1] * (cols - v[i, 0]))
-                        / np.hypot(*e[i]) for i in range(4)], 0)
+                        for i in range(4)], 0)
         for name, fill in fills.items():
             r, c_ = np.nonzero(fill)
             reach[name] = max(reach[name], max(hull.distance(Point(x, y)) for x, y in zip(c_, r, strict=True)))
