@@ -27,8 +27,11 @@ cells for the 4.084 x 1.85 m box with 0.5 m offset, edges included. The off-by-o
 rounded, probes truncated) are reproduced on purpose; ``vad_point_probe_bug`` reproduces VAD's ``-bx/2``
 point probe, which reads about 25 m forward and 25 m left of the waypoint.
 
-The occupancy is never materialised as full grids: each (sample, step) query draws only the agents whose
-polygons reach its cells, with the real ``cv2.fillPoly``, into a private tile of a shared canvas.
+The occupancy is never materialised as full grids. Most (query, box) pairs are decided exactly from geometry
+and the fills' own rules (:func:`decided_pairs`: cv2 and Pillow set every vertex and every lattice point of a
+strictly convex integer polygon, and nothing beyond a cell of it); each remaining (sample, step) query draws
+only the agents whose polygons reach its cells, with the real ``cv2.fillPoly``, into a private tile of a
+shared canvas.
 """
 
 from __future__ import annotations
@@ -331,6 +334,12 @@ class FootprintQueries:
     heading: np.ndarray | None
     rc: np.ndarray
 
+    def __post_init__(self):
+        span = np.ptp(self.rc, axis=0) + 1
+        if len(self.rc) != span[0] * span[1]:     # hull() and cells_towards() rely on it
+            raise MetricError(f"footprint of {len(self.rc)} cells is not a full rectangle of offsets "
+                              f"({span[0]} x {span[1]})")
+
     def cells(self, n, t, rc=None) -> np.ndarray:
         """``(P, C, 2)`` ``(row, col)`` cells of queries ``(n, t)`` (of offsets ``rc`` when given)."""
         return ego_cells(self.style, self.xy[n, t], None if self.heading is None else self.heading[n, t],
@@ -570,10 +579,11 @@ def to_float_pixels(xy: np.ndarray) -> np.ndarray:
 def _float_fill(shape, polygons, offsets) -> np.ndarray:
     """PIL's ``polygon(fill=1, outline=1)`` of float-vertex polygons into one image of ``shape``.
 
-    Polygon ``i`` is drawn at its image coordinates minus ``offsets[i]`` (integers: Pillow fills float
-    vertices exactly where an integer translation moves them). The release draws into mode ``"1"``
-    images; Pillow rasterises polygons the same way in every mode, and reading a mode ``"L"`` image into
-    numpy is a copy where mode ``"1"`` is a bit-unpacking encoder (the tests check the pixels agree).
+    Polygon ``i`` is drawn at its image coordinates minus ``offsets[i]`` (integers: Pillow truncates float
+    vertices toward zero, so a translation that keeps them non-negative moves the fill along). The release
+    draws into mode ``"1"`` images; Pillow rasterises polygons the same way in every mode, and reading a mode
+    ``"L"`` image into numpy is a copy where mode ``"1"`` is a bit-unpacking encoder (the tests check the
+    pixels agree).
     """
     from PIL import Image, ImageDraw
 
@@ -631,11 +641,11 @@ def float_pil_overlaps(ego: np.ndarray, agents: np.ndarray, pair_n: np.ndarray, 
         ``(Q,)`` bools, equal to drawing each query's ego box and every candidate box into two full
         1000 x 1000 images (mode ``"1"``, ``fill=1, outline=1``) and testing the AND.
 
-    Pillow fills float vertices exactly where an integer translation moves them along, but its clipping at
-    the image border changes pixels next to the border. So the polygons of a query that all lie inside the
-    image (one pixel of margin) are drawn, shifted by an integer offset, into a private band of rows of two
-    shared canvases (egos, agents) that holds them whole; a query with a polygon across the border is drawn
-    into full images.
+    Pillow truncates float vertices toward zero, so an integer translation moves a fill along only where
+    the coordinates stay non-negative (negative ones truncate upwards). So the polygons of a query that all
+    lie inside the image (one pixel of margin) are drawn, shifted by an integer offset, into a private band
+    of rows of two shared canvases (egos, agents) that holds them whole; a query with a polygon across the
+    border is drawn into full images.
     """
     hits = np.zeros(len(ego), bool)
     if len(pair_n) == 0:

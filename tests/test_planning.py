@@ -331,6 +331,16 @@ def test_geometric_decisions_agree_with_the_drawn_raster(style):
         assert hit.any() and miss.any() and (hit | miss).mean() > 0.7
 
 
+def test_footprint_queries_need_a_full_rectangle():
+    # the geometric decisions read a footprint's cells as the rectangle of its corners
+    from vatools.metrics.errors import MetricError
+
+    rc = bev_raster.footprint_cells("vad", 4.084, 1.85, 0.5)
+    bev_raster.FootprintQueries("vad", np.zeros((1, 1, 2)), None, rc)
+    with pytest.raises(MetricError, match="not a full rectangle"):
+        bev_raster.FootprintQueries("vad", np.zeros((1, 1, 2)), None, rc[1:])
+
+
 def test_fill_reach_margins():
     """The fill rules bev_raster relies on: fills reach at most FILL_REACH (cv2) / PIL_FILL_REACH (PIL) cells
     beyond an integer-vertex polygon, and fill its vertices and every cell inside or on the boundary of a
