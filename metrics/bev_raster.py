@@ -461,16 +461,20 @@ def decided_pairs(style: str, queries: FootprintQueries | ProbeQueries, n: np.nd
     """
     quad, margin, holds = queries.hull(corners)
     p = polys[..., ::-1].astype(np.float64)
-    mid = _mean4(p)[:, None]
     # the footprint cells nearest the vertices bound the overlap; their mean is a good guess at its middle
     near_vertices = queries.cells_towards(n, t, corners, p)
-    overlap_mid = _mean4(near_vertices)[:, None]
-    targets = np.concatenate([mid, (mid + p) / 2, _mean4(quad)[:, None], overlap_mid, (overlap_mid + mid) / 2], 1)
-    cells = queries.cells_towards(n, t, corners, targets)                               # (K, 8, 2) row, col
-    hit = closed_contains(polys, cells[..., ::-1]).any(1)
-    hit |= (near_vertices == p).all(-1).any(-1)               # a vertex (always filled) is a query cell
-    miss = separated(polys, quad, margin, PIL_FILL_REACH if style in PIL_STYLES else FILL_REACH)
-    return hit & ~miss, miss & holds
+    hit = (near_vertices == p).all(-1).any(-1)                # a vertex (always filled) is a query cell
+    rest = np.flatnonzero(~hit)                               # each further test only where none decided yet
+    mid = _mean4(p[rest])[:, None]
+    overlap_mid = _mean4(near_vertices[rest])[:, None]
+    targets = np.concatenate([mid, (mid + p[rest]) / 2, _mean4(quad[rest])[:, None], overlap_mid,
+                              (overlap_mid + mid) / 2], 1)
+    cells = queries.cells_towards(n[rest], t[rest], corners[rest], targets)            # (K', 8, 2) row, col
+    hit[rest] = closed_contains(polys[rest], cells[..., ::-1]).any(1)
+    miss = np.zeros(len(polys), bool)
+    rest = np.flatnonzero(~hit & holds)
+    miss[rest] = separated(polys[rest], quad[rest], margin, PIL_FILL_REACH if style in PIL_STYLES else FILL_REACH)
+    return hit, miss
 
 
 def occupancy_hits(style: str, candidates: NearBoxes, centre: np.ndarray, radius: np.ndarray,
