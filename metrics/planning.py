@@ -351,10 +351,11 @@ def _neighbours(xy: np.ndarray, agent_boxes: np.ndarray, agent_valid: np.ndarray
     """
     T = xy.shape[1]
     steps = agent_boxes[:, :, 1:T + 1]
-    dx = steps[..., 0] - xy[:, None, :, 0]
-    dy = steps[..., 1] - xy[:, None, :, 1]
-    reach = 0.5 * np.hypot(agent_boxes[:, :, 0, 3], agent_boxes[:, :, 0, 4]) + NEIGHBOUR_M   # sizes are per agent
-    close = dx * dx + dy * dy < (reach * reach)[..., None]
+    # differences in float32 with 1 cm to spare: a superset is all that is asked of this list
+    dx = (steps[..., 0] - xy[:, None, :, 0]).astype(np.float32)
+    dy = (steps[..., 1] - xy[:, None, :, 1]).astype(np.float32)
+    reach = 0.5 * np.hypot(agent_boxes[:, :, 0, 3], agent_boxes[:, :, 0, 4]) + (NEIGHBOUR_M + 0.01)  # per agent
+    close = dx * dx + dy * dy < (reach * reach).astype(np.float32)[..., None]
     return bev_raster.NearBoxes.of(steps, *np.nonzero(close & agent_valid[:, :, 1:T + 1]))
 
 
