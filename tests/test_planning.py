@@ -241,15 +241,17 @@ def test_point_probe_off_by_one_cell_quirk():
 
 
 def naive_raster_hits(style, conv, xy, heading, agents_xy, agents_yaw, agents_size, active):
-    """Reference: one full grid per (sample, step), one cv2.fillPoly per agent, as the anchors do."""
+    """Reference: one full grid per (sample, step), one fill per agent (cv2.fillPoly, PIL for the universe
+    style), as the anchors do; the footprint's cells and the point probe read from it. Returns (box, point)."""
     import cv2
 
     from vatools.metrics.geometry import box_corners
 
     g = bev_raster.grid_of(style)
     rc = bev_raster.footprint_cells(style, conv.ego_length_m, conv.ego_width_m, conv.ego_offset_m)
+    probe, inside = bev_raster.probe_cells(style, xy, vad_point_probe_bug=conv.vad_point_probe_bug)
     N, A = agents_xy.shape[:2]
-    out = np.zeros((N, T), bool)
+    box, point = np.zeros((N, T), bool), np.zeros((N, T), bool)
     for n in range(N):
         for k in range(T):
             grid = np.zeros((g.size, g.size), np.uint8)
@@ -258,24 +260,33 @@ def naive_raster_hits(style, conv, xy, heading, agents_xy, agents_yaw, agents_si
                     continue
                 c = box_corners(agents_xy[n, a, k + 1, 0], agents_xy[n, a, k + 1, 1], agents_yaw[n, a, k + 1],
                                 agents_size[n, a, 0], agents_size[n, a, 1])
-                cv2.fillPoly(grid, [bev_raster.label_vertices(style, c).astype(np.int32)], 1)
+                vertices = bev_raster.label_vertices(style, c).astype(np.int32)
+                if style in bev_raster.PIL_STYLES:
+                    bev_raster._pil_fill(grid, [vertices])
+                else:
+                    cv2.fillPoly(grid, [vertices], 1)
             h = None if heading is None else heading[n, k:k + 1]
             cells = bev_raster.ego_cells(style, xy[n, k:k + 1], h, rc)[0]
-            out[n, k] = grid[cells[:, 0], cells[:, 1]].any()
-    return out
+            box[n, k] = grid[cells[:, 0], cells[:, 1]].any()
+            point[n, k] = inside[n, k] and grid[probe[n, k, 0, 0], probe[n, k, 0, 1]] > 0
+    return box, point
 
 
-@pytest.mark.parametrize("preset", ["stp3_legacy", "uniad_legacy", "vad_legacy", "bevplanner_legacy"])
+@pytest.mark.parametrize("preset", ["stp3_legacy", "uniad_legacy", "vad_legacy", "bevplanner_legacy",
+                                    "universe_b2d_legacy", "vad_point_probe_bug"])
 def test_tiled_raster_equals_full_grid_reference(preset):
     from vatools.metrics.planning import CATEGORY_CODES, _agent_active, _neighbours, _raster_collisions
 
     rng = np.random.default_rng(1)
     N, A = 12, 10
-    conv = PlanningConventions.preset(preset)
+    conv = (PlanningConventions.preset("vad_legacy", vad_point_probe_bug=True) if preset == "vad_point_probe_bug"
+            else PlanningConventions.preset(preset))
     xy = np.cumsum(rng.normal([2.5, 0], [1.5, 1.2], (N, T, 2)), 1)
     xy[0] += 48.0  # runs off the grid: footprint cells clipped to the border
     heading = rng.uniform(-np.pi, np.pi, (N, T))
     a_xy = xy[:, None, :1] + rng.uniform(-12, 25, (N, A, 1, 2)) + rng.normal(0, 1.5, (N, A, T + 1, 2))
+    if conv.vad_point_probe_bug:   # VAD's probe reads ~25 m forward and left of the waypoint: agents there too
+        a_xy[:, :4] = xy[:, None, :1] + [25.0, 25.0] + rng.normal(0, 3.0, (N, 4, T + 1, 2))
     a_yaw = rng.uniform(-np.pi, np.pi, (N, A, T + 1))
     size = np.stack([rng.uniform(0.5, 12, (N, A)), rng.uniform(0.5, 3, (N, A))], -1)
     cats = np.array(["vehicle.car", "human.pedestrian.adult", "vehicle.truck"],
@@ -283,11 +294,12 @@ def test_tiled_raster_equals_full_grid_reference(preset):
     valid = rng.random((N, A, T + 1)) < 0.85
     active = _agent_active(conv, np.vectorize(CATEGORY_CODES.index)(cats), valid)
     boxes = np.concatenate([a_xy, a_yaw[..., None], np.broadcast_to(size[:, :, None], (N, A, T + 1, 2))], -1)
-    h = heading if preset == "bevplanner_legacy" else None
-    fast, _ = _raster_collisions(conv, xy, h, boxes, active, _neighbours(xy, boxes, valid), with_point=False)
-    slow = naive_raster_hits(conv.raster_style, conv, xy, h, a_xy, a_yaw, size, active)
-    assert fast.any() and not fast.all()
-    assert np.array_equal(fast, slow)
+    h = heading if conv.raster_style == "bevplanner" else None
+    box, point = _raster_collisions(conv, xy, h, boxes, active, _neighbours(xy, boxes, valid))
+    want_box, want_point = naive_raster_hits(conv.raster_style, conv, xy, h, a_xy, a_yaw, size, active)
+    assert box.any() and not box.all() and point.any()
+    assert np.array_equal(box, want_box)
+    assert np.array_equal(point, want_point)
 
 
 @pytest.mark.parametrize("style", ["stp3", "uniad", "vad", "universe", "bevplanner"])
