@@ -368,7 +368,7 @@ def test_vertex_decisions_agree_with_drawing():
 
     rng = np.random.default_rng(6)
     ego = _random_boxes_px(rng, 400, 30, 34) + 470
-    agents = ego.mean(1, keepdims=True) + _random_boxes_px(rng, 400, -14, 14) - 0.0
+    agents = ego.mean(1, keepdims=True) + _random_boxes_px(rng, 400, -14, 14)
     hit, apart = bev_raster.float_pil_decided(ego, agents)
     truth = np.array([(bev_raster._float_fill((1000, 1000), e[None], [(0, 0)])
                        & bev_raster._float_fill((1000, 1000), a[None], [(0, 0)])).any()
