@@ -551,7 +551,9 @@ def update_accumulators(accumulators, pred_xy, gt_xy, gt_valid, agents, *, pred_
         chunk: dict[int, _Checked] = {}      # one view per horizon: its agent boxes are built once
         for acc, out in zip(accumulators, parts, strict=True):
             T = acc.conventions.num_steps
-            part = chunk.setdefault(T, x.part(rows, T))
+            if T not in chunk:
+                chunk[T] = x.part(rows, T)
+            part = chunk[T]
             out.append(acc._accumulate(_per_sample(acc.conventions, part, cache)))
     return [_concat(p) for p in parts]
 
