@@ -102,8 +102,7 @@ def _prepare(src, dst, weights):
     if src.shape[-2] == 0:
         raise AlignmentError("no points to align (T = 0)")
     if weights is None:
-        w = np.ones(src.shape[:-1])
-        used, all_used = None, True
+        w, used, all_used = None, None, True
     else:
         w = np.asarray(weights, np.float64)
         if w.shape != src.shape[:-1]:
@@ -114,7 +113,7 @@ def _prepare(src, dst, weights):
         all_used = bool(used.all())
     if np.isfinite(src).all() and np.isfinite(dst).all():   # the common case: one pass, no copies
         return src, dst, w, used, all_used
-    used = np.ones(w.shape, bool) if used is None else used
+    used = np.ones(src.shape[:-1], bool) if used is None else used
     bad = ~(np.isfinite(src).all(-1) & np.isfinite(dst).all(-1)) & used
     if bad.any():
         idx = np.argwhere(bad)[0]
@@ -127,32 +126,38 @@ def _prepare(src, dst, weights):
     return src, dst, w, used, all_used
 
 
+# The fit works on component-major arrays: points ``(D, T, n)`` and weights ``(T, n)`` for a flattened batch of
+# n. Every sum then runs over a leading axis of contiguous (n,) rows; numpy reduces short trailing axes, and
+# multiplies stacks of tiny matrices, many times slower.
+
+def _component_major(x):
+    """``(..., T, D)`` -> contiguous ``(D, T, n)``."""
+    return np.ascontiguousarray(x.reshape(-1, *x.shape[-2:]).transpose(2, 1, 0))
+
+
 def _wsum(w, x):
-    """``Σ_t w_t x_t`` over the points: ``(..., T)``, ``(..., T, D)`` -> ``(..., D)``; ``w=None``: unweighted."""
-    return np.einsum("...td->...d", x) if w is None else (w[..., None, :] @ x)[..., 0, :]
+    """``Σ_t w_t x_t``: ``(T, n)`` weights, ``(D, T, n)`` points -> ``(D, n)``; ``w=None``: unweighted."""
+    return x.sum(1) if w is None else np.einsum("tn,dtn->dn", w, x)
 
 
 def _wdot(w, x, y):
-    """``Σ_t w_t x_t · y_t``: ``(..., T, D)`` pairs -> ``(...)``; ``w=None``: unweighted."""
-    return np.einsum("...td,...td->...", x, y) if w is None else np.einsum("...t,...td,...td->...", w, x, y)
+    """``Σ_t w_t x_t · y_t``: ``(D, T, n)`` pairs -> ``(n,)``; ``w=None``: unweighted."""
+    xy = np.einsum("dtn,dtn->tn", x, y)
+    return xy.sum(0) if w is None else np.einsum("tn,tn->n", w, xy)
 
 
-def _spread_degenerate(centred, w, raw, used):
-    """The weighted spread ``Σ w ‖x̃‖²`` and whether it is 0 relative to the data's magnitude.
+def _largest_norm2(raw, used):
+    """The largest squared norm ``max_t ‖x_t‖²`` among the used points: ``(D, T, n)`` -> ``(n,)``."""
+    norm2 = np.einsum("dtn,dtn->tn", raw, raw)
+    return (norm2 if used is None else np.where(used, norm2, 0.0)).max(0)
 
-    The magnitude is the largest norm among the used points: a spread at or below ``n (1e-12 · max ‖x‖)²``
-    is round-off of the centring, not motion.
+
+def _no_spread(spread, count, largest_norm2):
+    """Whether a spread ``Σ w ‖x̃‖²`` is 0 relative to the data's magnitude (the largest norm among the used points).
+
+    At or below ``count (1e-12 · max ‖x‖)²`` it is round-off of the centring, not motion.
     """
-    spread = _wdot(w, centred, centred)
-    norm2 = np.einsum("...td,...td->...t", raw, raw)
-    if used is None:
-        n = raw.shape[-2]
-    else:
-        norm2 = np.where(used, norm2, 0.0)
-        n = used.sum(-1)
-    # the points' axis first (one copy): numpy reduces a short trailing axis ~8x slower than a leading one
-    largest = np.ascontiguousarray(np.moveaxis(norm2, -1, 0)).max(0)
-    return spread <= n * REL_TOL ** 2 * largest, spread
+    return spread <= count * REL_TOL ** 2 * largest_norm2
 
 
 def umeyama(src, dst, *, with_scale: bool = True, weights=None) -> UmeyamaResult:
@@ -211,12 +216,12 @@ def _jacobi_eigen_sym3(a, max_sweeps: int = 8):
     """
     shape = a[0][0].shape
     a = [list(row) for row in a]
-    V = [[np.full(shape, float(i == j)) for j in range(3)] for i in range(3)]
     zero = np.zeros(shape)
+    V = [[zero] * 3 for _ in range(3)]      # the identity, set by the first two rotations' few entries below
     tiny = np.finfo(np.float64).tiny
     scale = np.abs(a[0][0]) + np.abs(a[1][1]) + np.abs(a[2][2])
     for sweep in range(max_sweeps):
-        for p, q, r in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+        for k, (p, q, r) in enumerate(((0, 1, 2), (0, 2, 1), (1, 2, 0))):
             apq, app, aqq = a[p][q], a[p][p], a[q][q]
             d = aqq - app
             apq2 = apq + apq
@@ -230,10 +235,15 @@ def _jacobi_eigen_sym3(a, max_sweeps: int = 8):
             arp, arq = a[r][p], a[r][q]
             a[r][p] = a[p][r] = c * arp - s * arq
             a[r][q] = a[q][r] = s * arp + c * arq
-            for i in range(3):
-                vip, viq = V[i][p], V[i][q]
-                V[i][p], V[i][q] = c * vip - s * viq, s * vip + c * viq
-        if sweep >= 2:
+            if sweep == 0 and k == 0:      # (0, 1) on the identity
+                V = [[c, s, zero], [-s, c, zero], [zero, zero, zero]]
+            elif sweep == 0 and k == 1:    # (0, 2) where V[0][2] = V[1][2] = V[2][0] = 0 and V[2][2] = 1
+                V = [[c * V[0][0], V[0][1], s * V[0][0]], [c * V[1][0], V[1][1], s * V[1][0]], [-s, zero, c]]
+            else:
+                for i in range(3):
+                    vip, viq = V[i][p], V[i][q]
+                    V[i][p], V[i][q] = c * vip - s * viq, s * vip + c * viq
+        if 2 <= sweep < max_sweeps - 1:
             off = np.abs(a[0][1]) + np.abs(a[0][2]) + np.abs(a[1][2])
             if (off <= 1e-3 * np.finfo(np.float64).eps * scale).all():
                 break
@@ -252,7 +262,12 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     """
     C = np.asarray(C, np.float64)
     batch = C.shape[:-2]
-    c = np.moveaxis(C.reshape(-1, 3, 3), 0, -1).copy()        # (3, 3, n): contiguous entries
+    R, trace = _proper_rotation_entries(np.moveaxis(C.reshape(-1, 3, 3), 0, -1).copy())
+    return np.moveaxis(R, -1, 0).reshape(*batch, 3, 3), trace.reshape(batch)
+
+
+def _proper_rotation_entries(c):
+    """:func:`proper_rotation_3d` for ``(3, 3, n)`` contiguous entries: ``R (3, 3, n)`` and the trace ``(n,)``."""
     K = [[None] * 3 for _ in range(3)]
     for i in range(3):
         for j in range(i, 3):
@@ -266,11 +281,15 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     tiny, eps = np.finfo(np.float64).tiny, np.finfo(np.float64).eps
     for _ in range(6):
         orthogonal = True
+        lam = [_dot(b, b) for b in B]      # the column norms, kept up to date through the sweep's rotations
         for p, q in ((0, 1), (0, 2), (1, 2)):
-            alpha, beta, gamma = _dot(B[p], B[p]), _dot(B[q], B[q]), _dot(B[p], B[q])
+            alpha, beta, gamma = lam[p], lam[q], _dot(B[p], B[q])
             # orthogonal to round-off, or one column is round-off itself (rank-deficient C: any angle will do)
-            orthogonal &= bool(((np.abs(gamma) <= 8 * eps * np.sqrt(alpha * beta))
-                                | (np.minimum(alpha, beta) <= 64 * eps * eps * np.maximum(alpha, beta))).all())
+            pair_orthogonal = bool(((np.abs(gamma) <= 8 * eps * np.sqrt(alpha * beta))
+                                    | (np.minimum(alpha, beta) <= 64 * eps * eps * np.maximum(alpha, beta))).all())
+            orthogonal &= pair_orthogonal
+            if pair_orthogonal:     # the rotation would move round-off only
+                continue
             d = beta - alpha
             g2 = gamma + gamma
             t = g2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + g2 * g2) + tiny)
@@ -280,13 +299,22 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
                 mp, mq = M[p], M[q]
                 M[p] = [cs * x - sn * y for x, y in zip(mp, mq, strict=True)]
                 M[q] = [sn * x + cs * y for x, y in zip(mp, mq, strict=True)]
-        if orthogonal:
+            tg = t * gamma                 # the rotated columns' norms: α - tγ and β + tγ
+            lam[p], lam[q] = alpha - tg, beta + tg
+        if orthogonal:                     # a sweep without rotations: lam holds the columns' exact norms
             break
-    lam = [_dot(b, b) for b in B]
-    # sort the eigenpairs by decreasing eigenvalue (stable: equal ones keep their order), one gather per array
-    order = np.argsort(-np.stack(lam), axis=0, kind="stable")
-    v1, v2, v3 = (list(v) for v in np.take_along_axis(np.array(vec), order[:, None, :], 0))
-    b1, b2, b3 = (list(b) for b in np.take_along_axis(np.array(B), order[:, None, :], 0))
+    else:
+        lam = [_dot(b, b) for b in B]
+    # sort the eigenpairs by decreasing eigenvalue: bubble passes of adjacent swaps (stable: equal ones keep
+    # their order)
+    for p, q in ((0, 1), (1, 2), (0, 1)):
+        swap = lam[p] < lam[q]
+        if swap.any():
+            for M in (vec, B):
+                M[p], M[q] = ([np.where(swap, y, x) for x, y in zip(M[p], M[q], strict=True)],
+                              [np.where(swap, x, y) for x, y in zip(M[p], M[q], strict=True)])
+            lam[p], lam[q] = np.where(swap, lam[q], lam[p]), np.where(swap, lam[p], lam[q])
+    (v1, v2, v3), (b1, b2, b3) = vec, B
     u1 = _normalise(b1, lambda: [np.ones(c.shape[-1]), np.zeros(c.shape[-1]), np.zeros(c.shape[-1])])
     u1b2 = _dot(u1, b2)
     u2 = _normalise([b2[i] - u1b2 * u1[i] for i in range(3)], lambda: _any_orthogonal(u1))
@@ -298,76 +326,94 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     for i in range(3):
         for j in range(3):
             R[i, j] = u1[i] * v1[j] + u2[i] * v2[j] + u3p[i] * v3[j]
-    R = np.moveaxis(R, -1, 0)
-    trace = _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
-    return R.reshape(*batch, 3, 3), trace.reshape(batch)
+    return R, _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
 
 
-def _rotation_2d(theta):
-    c, s = np.cos(theta), np.sin(theta)
-    R = np.empty((*np.shape(theta), 2, 2))
-    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
-    return R
+CHUNK = 4096
+"""Most trajectories per pass of the fit: a pass's arrays then stay in cache (10,000 x 8 Sim(3) in three
+passes: about 15 ms, against 19 ms in one; far smaller passes pay numpy's per-call cost more often)."""
 
 
 def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
     src, dst, w, used, all_used = _prepare(src, dst, weights)
-    ww = None if weights is None else w      # None selects the unweighted (faster) sums
-    D = src.shape[-1]
-    batch = src.shape[:-2]
-    n = used.sum(-1) if used is not None else np.full(batch, src.shape[-2])
-    W = w.sum(-1) if weights is not None else n.astype(np.float64)
-    flags = np.zeros(batch, np.int64)
-    eye = np.broadcast_to(np.eye(D), (*batch, D, D))
-    s = np.ones(batch)
-    t = np.zeros((*batch, D))
-    R = eye
-    too_few = n < MIN_POINTS[alignment]
-    flags |= np.where(too_few, int(AlignFlag.TOO_FEW_POINTS), 0)
+    batch, (T, D) = src.shape[:-2], src.shape[-2:]
+    src, dst = src.reshape(-1, T, D), dst.reshape(-1, T, D)
+    w = None if w is None else w.reshape(-1, T)                # None selects the unweighted (faster) sums
+    used = None if used is None else used.reshape(-1, T)
+    n = src.shape[0]
+    s, R, t, flags = np.empty(n), np.empty((n, D, D)), np.empty((n, D)), np.empty(n, np.int64)
+    size = -(-n // -(-n // CHUNK)) if n else 0       # equal passes of at most CHUNK
+    for lo in range(0, n, size or 1):
+        part = slice(lo, lo + size)
+        def columns(a, part=part):
+            return None if a is None else np.ascontiguousarray(a[part].T)             # (T, n)
+        ps, pR, pt, pflags = _fit_columns(_component_major(src[part]), _component_major(dst[part]),
+                                          columns(w), columns(used), all_used, alignment)
+        s[part], R[part], t[part], flags[part] = ps, np.moveaxis(pR, -1, 0), pt.T, pflags
+    return UmeyamaResult(s.reshape(batch), R.reshape(*batch, D, D), t.reshape(*batch, D), flags.reshape(batch))
+
+
+def _fit_columns(x, y, w, used, all_used, alignment):
+    """The fit for component-major points ``x, y (D, T, n)`` (centred in place), weights and used mask ``(T, n)``.
+
+    Returns ``s (n,)``, ``R (D, D, n)``, ``t (D, n)`` and the flags ``(n,)``.
+    """
+    D, T, n = x.shape
+    count = used.sum(0) if used is not None else np.full(n, T)
+    W = w.sum(0) if w is not None else count.astype(np.float64)
+    eye = np.eye(D)[..., None]
+    s = np.ones(n)
+    t = np.zeros((D, n))
+    R = np.broadcast_to(eye, (D, D, n))
+    too_few = count < MIN_POINTS[alignment]
+    flags = np.where(too_few, int(AlignFlag.TOO_FEW_POINTS), 0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        W_safe = np.where(W > 0, W, 1.0)[..., None]
-        mu_x = _wsum(ww, src) / W_safe
-        mu_y = _wsum(ww, dst) / W_safe
-        anchored = alignment in (Alignment.SCALE_ONLY, Alignment.ORIGIN_SIM)
-        # unused points keep their (zeroed) coordinates: every sum below is weighted, so they add nothing
-        xc = src if anchored else src - mu_x[..., None, :]
-        yc = dst if anchored else dst - mu_y[..., None, :]
-        if not all_used:
-            xc = np.where(used[..., None], xc, 0.0)
-            yc = np.where(used[..., None], yc, 0.0)
-        est_deg, sx = _spread_degenerate(xc, ww, src, used)
-        ref_deg, _ = _spread_degenerate(yc, ww, dst, used)
+        W_safe = np.where(W > 0, W, 1.0)
+        mu_x = _wsum(w, x) / W_safe
+        mu_y = _wsum(w, y) / W_safe
+        largest_x, largest_y = _largest_norm2(x, used), _largest_norm2(y, used)
+        if alignment not in (Alignment.SCALE_ONLY, Alignment.ORIGIN_SIM):    # the anchored fits keep the origin
+            x -= mu_x[:, None]
+            y -= mu_y[:, None]
+            if not all_used:     # unused points stay 0: every sum below is weighted, so they add nothing
+                x *= used
+                y *= used
+        sx = _wdot(w, x, x)
+        est_deg = _no_spread(sx, count, largest_x)
+        ref_deg = _no_spread(_wdot(w, y, y), count, largest_y)
         if alignment == Alignment.NONE:
             pass
         elif alignment == Alignment.TRANSLATION:
             t = mu_y - mu_x
         elif alignment == Alignment.SCALE_ONLY:
-            s = np.maximum(0.0, _wdot(ww, xc, yc) / np.where(sx > 0, sx, 1.0))
+            s = np.maximum(0.0, _wdot(w, x, y) / np.where(sx > 0, sx, 1.0))
         else:
+            wy = y if w is None else y * w
             if D == 2:
-                a = _wdot(ww, xc, yc)
-                b = _wsum(ww, xc[..., 0:1] * yc[..., 1:2] - xc[..., 1:2] * yc[..., 0:1])[..., 0]
-                R = _rotation_2d(np.arctan2(b, a))
+                a = _wdot(None, wy, x)
+                b = np.einsum("tn,tn->n", x[0], wy[1]) - np.einsum("tn,tn->n", x[1], wy[0])
+                theta = np.arctan2(b, a)
+                cos, sin = np.cos(theta), np.sin(theta)
+                R = np.stack([np.stack([cos, -sin]), np.stack([sin, cos])])
                 trace = np.hypot(a, b)
             else:
-                wy = yc if ww is None else yc * ww[..., None]
-                R, trace = proper_rotation_3d(np.ascontiguousarray(np.swapaxes(wy, -1, -2)) @ xc)
+                R, trace = _proper_rotation_entries(np.einsum("itn,jtn->ijn", wy, x))   # C = Σ w ỹ x̃ᵀ
             if alignment in (Alignment.SIM, Alignment.ORIGIN_SIM):
                 s = trace / np.where(sx > 0, sx, 1.0)
             if alignment in (Alignment.SE, Alignment.SIM):
-                t = mu_y - s[..., None] * (R @ mu_x[..., None])[..., 0]
+                t = mu_y - s * np.einsum("ijn,jn->in", R, mu_x)
         if alignment in (Alignment.SIM, Alignment.ORIGIN_SIM, Alignment.SCALE_ONLY) and est_deg.any():
             # no motion in the estimate: the infimum of the objective is at s -> 0, t = mean(dst)
             s = np.where(est_deg, 0.0, s)
-            R = np.where(est_deg[..., None, None], eye, R)
-            t = np.where(est_deg[..., None], mu_y if alignment == Alignment.SIM else 0.0, t)
+            R = np.where(est_deg, eye, R)
+            t = np.where(est_deg, mu_y if alignment == Alignment.SIM else 0.0, t)
         flags |= np.where(est_deg & ~too_few, int(AlignFlag.ESTIMATE_DEGENERATE), 0)
         flags |= np.where(ref_deg & ~too_few, int(AlignFlag.REFERENCE_DEGENERATE), 0)
     if too_few.any():
         s = np.where(too_few, np.nan, s)
-        R = np.where(too_few[..., None, None], np.nan, R)
-        t = np.where(too_few[..., None], np.nan, t)
-    return UmeyamaResult(np.asarray(s, np.float64), np.array(R, np.float64), np.asarray(t, np.float64), flags)
+        R = np.where(too_few, np.nan, R)
+        t = np.where(too_few, np.nan, t)
+    return s, R, t, flags
 
 
 def fit(src, dst, alignment="sim", *, weights=None) -> UmeyamaResult:

@@ -64,6 +64,36 @@ def test_batched_equals_loop():
                 assert np.allclose(batched.t[i, j], one.t)
 
 
+@pytest.mark.parametrize("alignment", ["sim", "se", "scale_only", "origin_sim", "translation"])
+def test_passes_over_the_batch_equal_one_pass(monkeypatch, alignment):
+    # the fit runs in passes of at most CHUNK trajectories: 13 trajectories in passes of 5 (an uneven split,
+    # with degenerate and masked ones in different passes) give the one-pass result to round-off (the Jacobi
+    # sweeps stop on the pass's worst matrix, so a pass may take one more rotation of round-off size)
+    import vatools.dpvo_bridge.align as align
+
+    rng = np.random.default_rng(4)
+    for d in (2, 3):
+        src, dst = rng.normal(size=(13, 6, d)), rng.normal(size=(13, 6, d))
+        src[2] = src[2, :1]                      # no motion in the estimate (one point for the anchored fits)
+        w = np.ones((13, 6))
+        w[np.arange(13), rng.integers(0, 6, 13)] = 0.0
+        w[7, 1:] = 0.0                           # too few points
+        src[9, w[9] == 0] = np.nan               # NaN filler at masked points
+        one = fit(src, dst, alignment, weights=w)
+        monkeypatch.setattr(align, "CHUNK", 5)
+        passes = fit(src, dst, alignment, weights=w)
+        monkeypatch.undo()
+        assert np.array_equal(one.flags, passes.flags)
+        assert np.allclose(one.s, passes.s, rtol=0, atol=1e-13, equal_nan=True)
+        # 2 and 7 have rank-deficient C in 3-D: the maximising rotation is not unique, any proper one will do
+        unique = np.ones(13, bool)
+        unique[[2, 7]] = d == 2
+        for a, b in ((one.R, passes.R), (one.t, passes.t)):
+            assert np.allclose(a[unique], b[unique], rtol=0, atol=1e-13, equal_nan=True)
+        R = passes.R[~unique & np.isfinite(passes.s)]
+        assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(d), atol=1e-12) and np.allclose(np.linalg.det(R), 1)
+
+
 def test_2d_closed_form_equals_svd_recipe():
     # the 2-D closed form and the SVD recipe (written out here) agree: tr(D S) = hypot(a, b)
     rng = np.random.default_rng(2)
