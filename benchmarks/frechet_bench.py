@@ -11,9 +11,12 @@ Peers, each its own code where it installs (skipped with the reason where it doe
                ``FrechetInceptionDistance.compute`` takes.
 Install them with ``pip install --no-deps pytorch-fid torchmetrics lightning-utilities`` beside torch.
 
+``vatools rtol=1e-6`` accepts the trace term's fast eigenvalue path up to a bound of 1e-6 of the term (the
+default, 1e-9, takes the second eigenvalue path, or the singular values, beyond it).
+
 Two covariance spectra: features with a decaying spectrum on an orthogonal basis (condition number ~1e4,
 like pooled CNN features) and the same on a random Gaussian basis (condition number ~3e9, whose product
-Σ1 Σ2 sits near 1/ε, where vatools switches to the slower singular-value path). Interleaved runs, each
+Σ1 Σ2 sits near 1/ε, where vatools adds the small singular values from the inverse product). Interleaved runs, each
 timed call in its own forked process right after an untimed one of the same case (see ``_compare.compare``),
 medians of ``--repeats`` with min-max and CPU time; values compared with the 1e-6 goal.
 """
@@ -88,17 +91,21 @@ def main():
         print(f"  {name}: skipped ({why})")
     for label, orthogonal in (("condition ~1e4", True), ("condition ~3e9", False)):
         m = moments(args.n, args.d, orthogonal)
-        cases = {"vatools": lambda m=m: frechet_distance_from_moments(*m)}
+        cases = {"vatools": lambda m=m: frechet_distance_from_moments(*m),
+                 "vatools rtol=1e-6": lambda m=m: frechet_distance_from_moments(*m, rtol=1e-6)}
         cases.update({name: (lambda fn=fn, m=m: fn(*m)) for name, fn in found.items()})
         res = compare(cases, repeats=args.repeats, isolate=True)
         ours = res["vatools"]
         print(f"  {label}: vatools {describe(ours)}, value {ours['value']:.10g}")
+        fast = res["vatools rtol=1e-6"]
+        rel = abs(fast["value"] - ours["value"]) / abs(ours["value"])
+        print(f"    {'rtol=1e-6':12s} {describe(fast)}: value {fast['value']:.10g}, relative difference {rel:.1e}")
         for name in found:
             r = res[name]
             rel = abs(r["value"] - ours["value"]) / abs(ours["value"])
             print(f"    {name:12s} {describe(r)}: vatools is {r['median'] / ours['median']:.1f}x faster "
-                  f"(CPU {r['cpu_median'] / ours['cpu_median']:.1f}x); value {r['value']:.10g}, relative "
-                  f"difference {rel:.1e}")
+                  f"(CPU {r['cpu_median'] / ours['cpu_median']:.1f}x), with rtol=1e-6 "
+                  f"{r['median'] / fast['median']:.1f}x; value {r['value']:.10g}, relative difference {rel:.1e}")
 
 
 if __name__ == "__main__":

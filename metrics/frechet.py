@@ -272,45 +272,100 @@ def _factor(sigma: np.ndarray) -> tuple[np.ndarray, bool]:
     return v[:, keep] * np.sqrt(w[keep]), False
 
 
-def trace_sqrt_product(sigma1, sigma2) -> float:
+TRACE_RTOL = 1e-9
+"""The default error bound, relative to the trace term, below which its eigenvalue paths are accepted (the
+distance's error is at most twice the trace term's)."""
+
+
+def _roots_with_bounds(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``√λ`` for the ascending eigenvalues of a Gram matrix and a bound on each root's error.
+
+    The computed eigenvalues lie within ``δ = ε ‖G‖`` of the true ones (LAPACK Users' Guide's approximate
+    error bound for symmetric eigenvalues), so each root lies within ``max(√(λ+δ) - √λ, √λ - √(λ-δ)⁺)``.
+    """
+    lam = np.clip(lam, 0.0, None)
+    root = np.sqrt(lam)
+    delta = np.finfo(np.float64).eps * float(lam[-1])
+    # the differences of roots written without cancellation: √(λ±δ) - √λ = ±δ / (√(λ±δ) + √λ)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        down = np.where(lam > delta, delta / (root + np.sqrt(np.clip(lam - delta, 0.0, None))), root)
+    return root, np.maximum(delta / (np.sqrt(lam + delta) + root), down)
+
+
+def _inverse_roots_with_bounds(mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``1/√μ`` ascending for the ascending eigenvalues ``μ`` of an inverse's Gram, with error bounds.
+
+    With ``δ = ε ‖G⁻¹‖`` the root lies within ``1/√(μ-δ) - 1/√μ`` (unbounded for ``μ <= δ``): accurate for
+    the large ``μ``, the small singular values of the original.
+    """
+    mu = np.clip(mu, 0.0, None)[::-1]
+    delta = np.finfo(np.float64).eps * float(mu[0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = 1.0 / np.sqrt(mu)
+        # 1/√(μ-δ) - 1/√μ = δ / (√μ √(μ-δ) (√μ + √(μ-δ))), without cancellation
+        rest = np.sqrt(np.clip(mu - delta, 0.0, None))
+        bound = np.where(mu > delta, delta / (np.sqrt(mu) * rest * (np.sqrt(mu) + rest)), np.inf)
+    return root, bound
+
+
+def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
     """``tr (Σ1^½ Σ2 Σ1^½)^½`` for symmetric positive semi-definite ``Σ1``, ``Σ2``: the nuclear norm ‖F2ᵀ F1‖_*.
 
     ``Fi`` is the Cholesky factor (the eigen-factor for a singular matrix, see :func:`_factor`). The singular
-    values ``σ`` of ``M = F2ᵀ F1`` come from the symmetric eigenvalues ``λ = σ²`` of ``MᵀM`` (values only, the
-    cheapest dense decomposition) when that is accurate: the computed eigenvalues lie within
-    ``δ = ε ‖MᵀM‖`` of the true ones (LAPACK Users' Guide's approximate error bound for symmetric
-    eigenvalues), so ``Σ √λ`` lies within ``Σ max(√(λ+δ) - √λ, √λ - √(λ-δ)⁺)`` of the truth. When that bound
-    exceeds ``1e-9`` of the sum (products with condition numbers beyond ~1e10, whose small eigenvalues are
-    round-off), the singular values of ``M`` itself are computed instead, 2-4× slower: each is accurate to
-    ``ε ‖M‖``, with no square roots of noise.
+    values ``σ`` of ``M = F2ᵀ F1`` come from symmetric eigenvalues (values only, the cheapest dense
+    decomposition) while their error bound stays below ``rtol`` of the sum:
+
+    1. ``λ = σ²`` of ``MᵀM``: each within ``ε ‖MᵀM‖``, so the small ``σ`` are noise once the product's
+       condition number nears ~1e5-1e8 (see :func:`_roots_with_bounds`);
+    2. then, for two Cholesky factors, also ``1/σ²`` from ``M⁻¹ M⁻ᵀ`` (``M⁻¹ = F1⁻¹ F2⁻ᵀ``, two triangular
+       inverses): accurate for the small ``σ``; each ``σ`` is taken from the side with the smaller bound;
+    3. otherwise the singular values of ``M`` itself, each accurate to ``ε ‖M‖``.
+
+    On d = 2048 (see ``benchmarks/frechet_bench.py``) path 1 takes about 0.75 s, path 2 another 0.6 s and
+    path 3 about 1.4 s more; a larger ``rtol`` (1e-6 still leaves six digits) accepts path 1 more often.
     """
+    if not rtol >= 0.0:
+        raise MetricError(f"rtol must be a non-negative number, got {rtol!r}")
     s1 = np.asarray(sigma1, np.float64)
     s2 = np.asarray(sigma2, np.float64)
     (f1, tri1), (f2, tri2) = _factor(s1), _factor(s2)
     if f1.shape[1] == 0 or f2.shape[1] == 0:
         return 0.0
+    blas, lapack = scipy.linalg.blas, scipy.linalg.lapack
     if tri1 and tri2:   # both Cholesky: a triangular product and a symmetric rank-k update, half the flops
-        m = scipy.linalg.blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)
-        gram, upper = scipy.linalg.blas.dsyrk(1.0, m, trans=1, lower=0), True
+        m = blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)
+        gram, upper = blas.dsyrk(1.0, m, trans=1, lower=0), True
     else:
         m = f2.T @ f1
         gram, upper = (m.T @ m if m.shape[1] <= m.shape[0] else m @ m.T), False
-    lam = scipy.linalg.eigh(gram, lower=not upper, eigvals_only=True, check_finite=False, driver="evd")
-    lam = np.clip(lam, 0.0, None)
-    root = np.sqrt(lam)
+    root, bound = _roots_with_bounds(
+        scipy.linalg.eigh(gram, lower=not upper, eigvals_only=True, check_finite=False, driver="evd"))
     total = float(root.sum())
-    delta = np.finfo(np.float64).eps * float(lam[-1])
-    bound = np.maximum(np.sqrt(lam + delta) - root, root - np.sqrt(np.clip(lam - delta, 0.0, None))).sum()
-    if bound <= 1e-9 * total:
+    if bound.sum() <= rtol * total:
         return total
+    if tri1 and tri2:
+        inv1, info1 = lapack.dtrtri(f1, lower=1)
+        inv2, info2 = lapack.dtrtri(f2, lower=1)
+        if info1 == 0 and info2 == 0:
+            m_inv = blas.dtrmm(1.0, inv2, inv1, lower=1, trans_a=1, side=1)    # F1⁻¹ F2⁻ᵀ
+            inv_root, inv_bound = _inverse_roots_with_bounds(scipy.linalg.eigh(
+                blas.dsyrk(1.0, m_inv, trans=0, lower=0), lower=False, eigvals_only=True, check_finite=False,
+                driver="evd"))
+            forward = bound <= inv_bound
+            root = np.where(forward, root, inv_root)
+            total = float(root.sum())
+            if np.where(forward, bound, inv_bound).sum() <= rtol * total:
+                return total
     return float(scipy.linalg.svdvals(m, check_finite=False).sum())
 
 
-def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True) -> float:
+def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True,
+                                  rtol: float = TRACE_RTOL) -> float:
     """Fréchet distance between two Gaussians given by mean vectors and covariance matrices.
 
     A distance is never negative: round-off below 0 (a few 1e-12 of the traces, more with rank-deficient
-    covariances) is clipped to 0 unless ``clip=False`` asks for the raw value.
+    covariances) is clipped to 0 unless ``clip=False`` asks for the raw value. ``rtol`` bounds the trace
+    term's error relative to itself (see :func:`trace_sqrt_product`).
     """
     mu1, mu2 = np.asarray(mu1, np.float64), np.asarray(mu2, np.float64)
     s1, s2 = np.asarray(sigma1, np.float64), np.asarray(sigma2, np.float64)
@@ -320,11 +375,11 @@ def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True
         if not np.isfinite(value).all():
             raise MetricError(f"{name} holds non-finite values: statistics of broken features")
     diff = mu1 - mu2
-    raw = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * trace_sqrt_product(s1, s2))
+    raw = float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * trace_sqrt_product(s1, s2, rtol=rtol))
     return max(raw, 0.0) if clip else raw
 
 
-def frechet_distance(a: GaussianStats, b: GaussianStats, *, clip: bool = True) -> float:
+def frechet_distance(a: GaussianStats, b: GaussianStats, *, clip: bool = True, rtol: float = TRACE_RTOL) -> float:
     """Fréchet distance between two :class:`GaussianStats` (warns when n <= d: rank-deficient covariance).
 
     Example:
@@ -344,7 +399,7 @@ def frechet_distance(a: GaussianStats, b: GaussianStats, *, clip: bool = True) -
         if s.dim is not None and not s.foreign and s.n <= s.dim:
             warnings.warn(f"statistics {name} have n = {s.n} <= d = {s.dim}: the covariance is rank-deficient and "
                           "the distance is biased (use more samples)", RuntimeWarning, stacklevel=2)
-    return frechet_distance_from_moments(a.mean, a.cov, b.mean, b.cov, clip=clip)
+    return frechet_distance_from_moments(a.mean, a.cov, b.mean, b.cov, clip=clip, rtol=rtol)
 
 
 def kid(features_a, features_b, *, subsets: int = 100, subset_size: int = 1000, seed: int = 0) -> tuple[float, float]:

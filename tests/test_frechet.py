@@ -155,6 +155,91 @@ def test_trace_term_against_50_digit_reference(n, d, scale):
         assert abs(closed_form - exact) > 100 * abs(ours - exact)
 
 
+def _ill_conditioned(d, n, decades, seed):
+    """Covariances on a random basis with scales over ``decades`` orders: condition numbers ~1e9-1e10."""
+    rng = np.random.default_rng(seed)
+    basis = rng.normal(size=(d, d)) / np.sqrt(d)
+    scales = 10.0 ** -np.linspace(0, decades, d)
+    x = (rng.normal(size=(n, d)) * scales) @ basis
+    y = (rng.normal(size=(n, d)) * scales * 1.05) @ basis + 0.01
+    return x, y
+
+
+def _refuse_svd(monkeypatch):
+    from vatools.metrics import frechet
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the singular-value fallback ran")
+    monkeypatch.setattr(frechet.scipy.linalg, "svdvals", refuse)
+
+
+def test_ill_conditioned_trace_term_takes_its_small_roots_from_the_inverse(monkeypatch):
+    # d = 64, scales over 4 decades (condition ~1e10): the roots of MᵀM's eigenvalues carry ε‖MᵀM‖ each,
+    # their bound exceeds TRACE_RTOL and their sum misses the singular values of M by ~8e-9; the small σ from
+    # M⁻¹M⁻ᵀ bring the sum to round-off of the singular-value reference, without computing it
+    import scipy.linalg
+
+    from vatools.metrics import frechet
+
+    x, y = _ill_conditioned(64, 192, 4, seed=3)
+    s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
+    f1, f2 = scipy.linalg.cholesky(s1, lower=True), scipy.linalg.cholesky(s2, lower=True)
+    m = scipy.linalg.blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)               # the implementation's M, MᵀM
+    reference = scipy.linalg.svdvals(m).sum()
+    roots, bounds = frechet._roots_with_bounds(scipy.linalg.eigh(
+        scipy.linalg.blas.dsyrk(1.0, m, trans=1, lower=0), lower=False, eigvals_only=True, driver="evd"))
+    assert bounds.sum() > frechet.TRACE_RTOL * roots.sum() and abs(roots.sum() - reference) > 1e-9 * reference
+    _refuse_svd(monkeypatch)
+    assert abs(frechet.trace_sqrt_product(s1, s2) - reference) <= 1e-12 * reference
+
+
+def test_inverse_side_against_50_digit_reference(monkeypatch):
+    # d = 16, condition ~1e10 (scales over 4 decades on a random basis): the forward bound fails, the
+    # two-sided eigenvalue path decides, and it meets the 50-digit value to round-off
+    from vatools.metrics.frechet import trace_sqrt_product
+
+    x, y = _ill_conditioned(16, 48, 4, seed=16)
+    exact = _mp_trace_sqrt(x, y)
+    _refuse_svd(monkeypatch)
+    assert trace_sqrt_product(np.cov(x, rowvar=False), np.cov(y, rowvar=False)) == pytest.approx(exact, rel=1e-13)
+
+
+def test_a_looser_rtol_accepts_the_forward_roots(monkeypatch):
+    # rtol = 1e-6: the forward bound (~4e-8 of the sum here) is accepted, no inverse is formed, and the
+    # value stays within the bound of the singular-value reference
+    import scipy.linalg
+
+    from vatools.metrics import frechet
+    from vatools.metrics.errors import MetricError
+
+    x, y = _ill_conditioned(64, 192, 4, seed=3)
+    s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
+    f1, f2 = scipy.linalg.cholesky(s1, lower=True), scipy.linalg.cholesky(s2, lower=True)
+    reference = scipy.linalg.svdvals(f2.T @ f1).sum()
+    _refuse_svd(monkeypatch)
+    monkeypatch.setattr(frechet.scipy.linalg.lapack, "dtrtri", lambda *a, **k: pytest.fail("inverse formed"))
+    ours = frechet.trace_sqrt_product(s1, s2, rtol=1e-6)
+    assert 1e-10 * reference < abs(ours - reference) <= 1e-6 * reference
+    with pytest.raises(MetricError, match="rtol"):
+        frechet.trace_sqrt_product(s1, s2, rtol=float("nan"))
+
+
+def test_singular_values_decide_when_no_eigenvalue_bound_holds(monkeypatch):
+    # with rtol = 0 neither eigenvalue path is accepted: the singular values of M give the sum
+    import scipy.linalg
+
+    from vatools.metrics import frechet
+
+    x, y = _ill_conditioned(16, 48, 4, seed=16)
+    s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
+    calls = []
+    svdvals = scipy.linalg.svdvals
+    monkeypatch.setattr(frechet.scipy.linalg, "svdvals", lambda m, **kw: calls.append(m.shape) or svdvals(m, **kw))
+    f1, f2 = scipy.linalg.cholesky(s1, lower=True), scipy.linalg.cholesky(s2, lower=True)
+    assert frechet.trace_sqrt_product(s1, s2, rtol=0.0) == pytest.approx(svdvals(f2.T @ f1).sum(), rel=1e-14)
+    assert calls == [(16, 16)]
+
+
 def test_rank_one_trace_term_is_the_inner_product():
     # n = 2: Σx = u uᵀ and Σy = v vᵀ with u = (x1 - x0)/√2; Σx Σy = u (uᵀv) vᵀ has the one non-zero
     # eigenvalue (uᵀv)², so the trace term is |uᵀv|
