@@ -1,12 +1,13 @@
 """Batched Umeyama vs evo's own ``umeyama_alignment`` called per trajectory: 10,000 trajectories x 8 points.
 
-    python benchmarks/align_bench.py [--n 10000] [--points 8] [--repeats 5]
+    python benchmarks/align_bench.py [--n 10000] [--points 8] [--repeats 5] [--pause 0.1]
 
 evo (GPL-3.0, not a dependency) is run where it installs: ``pip install --no-deps evo`` (its geometry module
 needs only numpy); otherwise its column is skipped with the reason. Interleaved runs, one warm-up, medians
 of ``--repeats`` with min-max and CPU time, for Sim(2) and Sim(3) on random point sets and on road-like
 trajectories (near-planar, near-straight: the degenerate end of the 3-D rotation), with the largest
-disagreement in s, R and t.
+disagreement in s, R and t. Each timed call follows ``--pause`` idle seconds; on this project's machine a
+10 ms call runs about 30 % slower after an idle gap than back to back (``--pause 0``), evo's 0.6 s hardly.
 """
 
 import argparse
@@ -47,6 +48,7 @@ def main():
     ap.add_argument("--n", type=int, default=10000)
     ap.add_argument("--points", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--pause", type=float, default=0.1, help="idle seconds before each timed call")
     args = ap.parse_args()
     evo, why = evo_loop()
     print(f"Umeyama, {args.n} x {args.points} points; {threads_note()}")
@@ -59,7 +61,7 @@ def main():
             cases = {"vatools": lambda src=src, dst=dst: umeyama(src, dst)}
             if evo is not None:
                 cases["evo"] = lambda src=src, dst=dst: evo(src, dst)
-            res = compare(cases, repeats=args.repeats, pause=0.1)
+            res = compare(cases, repeats=args.repeats, pause=args.pause)
             ours = res["vatools"]
             line = f"  Sim({d}) {kind:9s} vatools {describe(ours, 1e-3, 'ms')}"
             if evo is not None:
