@@ -135,6 +135,11 @@ def _component_major(x):
     return np.ascontiguousarray(x.reshape(-1, *x.shape[-2:]).transpose(2, 1, 0))
 
 
+def _point_major(a, part):
+    """Rows ``part`` of ``(n, T)`` weights or masks as a contiguous ``(T, n_part)`` array (``None`` stays)."""
+    return None if a is None else np.ascontiguousarray(a[part].T)
+
+
 def _wsum(w, x):
     """``Σ_t w_t x_t``: ``(T, n)`` weights, ``(D, T, n)`` points -> ``(D, n)``; ``w=None``: unweighted."""
     return x.sum(1) if w is None else np.einsum("tn,dtn->dn", w, x)
@@ -331,7 +336,7 @@ def _proper_rotation_entries(c):
 
 CHUNK = 4096
 """Most trajectories per pass of the fit: a pass's arrays then stay in cache (10,000 x 8 Sim(3) in three
-passes: about 15 ms, against 19 ms in one; far smaller passes pay numpy's per-call cost more often)."""
+passes: 15-16 ms, against 19-21 ms in one; far smaller passes pay numpy's per-call cost more often)."""
 
 
 def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
@@ -345,10 +350,8 @@ def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
     size = -(-n // -(-n // CHUNK)) if n else 0       # equal passes of at most CHUNK
     for lo in range(0, n, size or 1):
         part = slice(lo, lo + size)
-        def columns(a, part=part):
-            return None if a is None else np.ascontiguousarray(a[part].T)             # (T, n)
         ps, pR, pt, pflags = _fit_columns(_component_major(src[part]), _component_major(dst[part]),
-                                          columns(w), columns(used), all_used, alignment)
+                                          _point_major(w, part), _point_major(used, part), all_used, alignment)
         s[part], R[part], t[part], flags[part] = ps, np.moveaxis(pR, -1, 0), pt.T, pflags
     return UmeyamaResult(s.reshape(batch), R.reshape(*batch, D, D), t.reshape(*batch, D), flags.reshape(batch))
 

@@ -318,7 +318,9 @@ def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
     1. ``λ = σ²`` of ``MᵀM``: each within ``ε ‖MᵀM‖``, so the small ``σ`` are noise once the product's
        condition number nears ~1e5-1e8 (see :func:`_roots_with_bounds`);
     2. then, for two Cholesky factors, also ``1/σ²`` from ``M⁻¹ M⁻ᵀ`` (``M⁻¹ = F1⁻¹ F2⁻ᵀ``, two triangular
-       inverses): accurate for the small ``σ``; each ``σ`` is taken from the side with the smaller bound;
+       inverses): accurate for the small ``σ``; each ``σ`` is taken from the side with the smaller bound
+       (like path 1's, the bound is LAPACK's for the computed product; the inverses' own round-off is not in
+       it, and the tests hold the result to 50-digit and singular-value references at 1e-12);
     3. otherwise the singular values of ``M`` itself, each accurate to ``ε ‖M‖``.
 
     On d = 2048 (see ``benchmarks/frechet_bench.py``) path 1 takes about 0.75 s, path 2 another 0.6 s and
