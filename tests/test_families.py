@@ -85,6 +85,19 @@ def test_cli_fid_refuses_statistics_files_of_different_protocols(tmp_path, capsy
     assert "cannot compare statistics of fid_clean v1" in capsys.readouterr().err
 
 
+def test_cli_fid_of_statistics_files_takes_rtol(tmp_path, capsys, imported_weights):
+    from vatools.cli import main
+
+    _stats("fid_clean", 0).save(tmp_path / "a.npz")
+    _stats("fid_clean", 1).save(tmp_path / "b.npz")
+    assert main(["fid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz")]) == 0
+    default = capsys.readouterr().out
+    assert main(["fid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--rtol", "1e-6"]) == 0
+    assert capsys.readouterr().out == default and default.startswith("FID ")
+    assert main(["fid", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), "--rtol", "-1"]) == 2
+    assert "rtol must be a non-negative number" in capsys.readouterr().err
+
+
 def _comparable(summary: dict) -> dict:
     return {k: v["value"] for k, v in summary["metrics"].items()}
 

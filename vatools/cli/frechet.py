@@ -16,6 +16,9 @@ def add_parser(sub) -> None:
         p.add_argument("--protocol", default=protocols.default(name), choices=protocols.names(name),
                        help=f"{name.upper()} protocol (default {protocols.default(name)})")
         p.add_argument("--device", default="auto", help="feature extraction device (auto: cuda if available)")
+        p.add_argument("--rtol", type=float, default=None,
+                       help="error bound of the trace term relative to itself (default 1e-9; a larger one "
+                            "takes the fast eigenvalue path for ill-conditioned covariances more often)")
         p.add_argument("--kid", action="store_true",
                        help="also the kernel inception distance (mean and std over subsets; folders only)")
         p.add_argument("--kid-subsets", type=int, default=100, help="KID subsets (default 100)")
@@ -31,7 +34,7 @@ def run(args) -> int:
     from vatools.distributed import folder_stats, init_from_env
     from vatools.errors import VatoolsError
     from vatools.features import fid_inception, i3d_tfhub
-    from vatools.metrics.frechet import frechet_distance, kid
+    from vatools.metrics.frechet import TRACE_RTOL, frechet_distance, kid
 
     if args.kid and any(str(p).endswith(".npz") for p in (args.real, args.fake)):
         raise VatoolsError("--kid needs the feature rows: pass folders, not .npz statistics")
@@ -44,7 +47,7 @@ def run(args) -> int:
         return 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        value = frechet_distance(real, fake)
+        value = frechet_distance(real, fake, rtol=TRACE_RTOL if args.rtol is None else args.rtol)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     print(f"{args.command.upper()} {value:.4f} (protocol {args.protocol}, weights sha256 "
