@@ -348,11 +348,11 @@ def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
     if tri1 and tri2:
         inv1, info1 = lapack.dtrtri(f1, lower=1)
         inv2, info2 = lapack.dtrtri(f2, lower=1)
-        if info1 == 0 and info2 == 0:
-            m_inv = blas.dtrmm(1.0, inv2, inv1, lower=1, trans_a=1, side=1)    # F1⁻¹ F2⁻ᵀ
+        # an inverse beyond the float range (pivots near 1e-150) leaves the decision to the singular values
+        gram_inv = blas.dsyrk(1.0, blas.dtrmm(1.0, inv2, inv1, lower=1, trans_a=1, side=1), trans=0, lower=0)
+        if info1 == 0 and info2 == 0 and np.isfinite(gram_inv).all():           # Gram of M⁻¹ = F1⁻¹ F2⁻ᵀ
             inv_root, inv_bound = _inverse_roots_with_bounds(scipy.linalg.eigh(
-                blas.dsyrk(1.0, m_inv, trans=0, lower=0), lower=False, eigvals_only=True, check_finite=False,
-                driver="evd"))
+                gram_inv, lower=False, eigvals_only=True, check_finite=False, driver="evd"))
             forward = bound <= inv_bound
             root = np.where(forward, root, inv_root)
             total = float(root.sum())

@@ -224,6 +224,27 @@ def test_a_looser_rtol_accepts_the_forward_roots(monkeypatch):
         frechet.trace_sqrt_product(s1, s2, rtol=float("nan"))
 
 
+@pytest.mark.parametrize("a, b, decisions", [
+    ([1.0, 1e-300, 2.0, 1e-200], [3.0, 1e-10, 1.0, 4.0], ["eigh", "svdvals"]),   # the inverse's Gram overflows
+    ([1.0, 1e-30, 2.0, 1e-20], [3.0, 1e-10, 1.0, 4.0], ["eigh", "eigh", "svdvals"]),  # condition 1e30: no bound holds
+    ([1.0, 1e-150, 2.0], [1e-160, 1.0, 3.0], ["eigh", "eigh"]),              # the inverse side decides
+])
+def test_diagonal_covariances_with_extreme_pivots(monkeypatch, a, b, decisions):
+    # diagonal Σ1, Σ2 commute: (Σ1^½ Σ2 Σ1^½)^½ = diag(√(a_i b_i)), so the trace term is Σ √(a_i b_i)
+    import scipy.linalg
+
+    from vatools.metrics import frechet
+
+    calls = []
+    for name in ("eigh", "svdvals"):
+        original = getattr(scipy.linalg, name)
+        monkeypatch.setattr(frechet.scipy.linalg, name,
+                            lambda *args, _f=original, _n=name, **kw: calls.append(_n) or _f(*args, **kw))
+    a, b = np.array(a), np.array(b)
+    assert frechet.trace_sqrt_product(np.diag(a), np.diag(b)) == pytest.approx(np.sqrt(a * b).sum(), rel=1e-14)
+    assert calls == decisions
+
+
 def test_singular_values_decide_when_no_eigenvalue_bound_holds(monkeypatch):
     # with rtol = 0 neither eigenvalue path is accepted: the singular values of M give the sum
     import scipy.linalg
