@@ -22,6 +22,7 @@ Threads: every step is one LAPACK/BLAS call on the whole matrix, run on the BLAS
 from __future__ import annotations
 
 import json
+import math
 import os
 import warnings
 
@@ -328,8 +329,20 @@ def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
     """
     if not rtol >= 0.0:
         raise MetricError(f"rtol must be a non-negative number, got {rtol!r}")
-    s1 = np.asarray(sigma1, np.float64)
-    s2 = np.asarray(sigma2, np.float64)
+    # scaled by even powers of two (exact) to unit diagonals: products and Grams stay within the float range
+    (s1, e1), (s2, e2) = (_unit_scaled(np.asarray(s, np.float64)) for s in (sigma1, sigma2))
+    return float(np.ldexp(_trace_sqrt_product_unit(s1, s2, rtol), (e1 + e2) // 2))
+
+
+def _unit_scaled(sigma: np.ndarray) -> tuple[np.ndarray, int]:
+    """``sigma / 2^e`` and the even ``e`` that brings its largest diagonal entry nearest 1 (0 for no scaling)."""
+    top = float(np.max(np.diagonal(sigma))) if sigma.size else 0.0
+    e = 2 * round(math.log2(top) / 2) if top > 0 and math.isfinite(top) else 0
+    return (np.ldexp(sigma, -e) if e else sigma), e
+
+
+def _trace_sqrt_product_unit(s1: np.ndarray, s2: np.ndarray, rtol: float) -> float:
+    """:func:`trace_sqrt_product` of covariances scaled near unit diagonals."""
     (f1, tri1), (f2, tri2) = _factor(s1), _factor(s2)
     if f1.shape[1] == 0 or f2.shape[1] == 0:
         return 0.0

@@ -245,6 +245,19 @@ def test_diagonal_covariances_with_extreme_pivots(monkeypatch, a, b, decisions):
     assert calls == decisions
 
 
+@pytest.mark.parametrize("magnitude", [1e-200, 1e-30, 1e30, 1e200])
+def test_trace_term_of_covariances_far_from_unit_scale(magnitude):
+    # the trace term is homogeneous: t(c1 Σ1, c2 Σ2) = √(c1 c2) t(Σ1, Σ2); at 1e±200 the Gram of M = F2ᵀ F1 would
+    # leave the float range without the exact power-of-two scaling
+    from vatools.metrics.frechet import trace_sqrt_product
+
+    x, y = _ill_conditioned(8, 40, 1, seed=2)
+    s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
+    unit = trace_sqrt_product(s1, s2)
+    assert trace_sqrt_product(s1 * magnitude, s2 * magnitude) == pytest.approx(unit * magnitude, rel=1e-13)
+    assert trace_sqrt_product(s1 * magnitude, s2) == pytest.approx(unit * np.sqrt(magnitude), rel=1e-13)
+
+
 def test_singular_values_decide_when_no_eigenvalue_bound_holds(monkeypatch):
     # with rtol = 0 neither eigenvalue path is accepted: the singular values of M give the sum
     import scipy.linalg
