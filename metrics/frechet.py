@@ -329,16 +329,21 @@ def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
     """
     if not rtol >= 0.0:
         raise MetricError(f"rtol must be a non-negative number, got {rtol!r}")
-    # scaled by even powers of two (exact) to unit diagonals: products and Grams stay within the float range
+    # far from unit scale, scaled by even powers of two (exact): products and Grams stay within the float range
     (s1, e1), (s2, e2) = (_unit_scaled(np.asarray(s, np.float64)) for s in (sigma1, sigma2))
     return float(np.ldexp(_trace_sqrt_product_unit(s1, s2, rtol), (e1 + e2) // 2))
 
 
 def _unit_scaled(sigma: np.ndarray) -> tuple[np.ndarray, int]:
-    """``sigma / 2^e`` and the even ``e`` that brings its largest diagonal entry nearest 1 (0 for no scaling)."""
+    """``sigma / 2^e`` and ``e``: even, bringing the largest diagonal entry near 1 where it lies beyond 2^±100.
+
+    Elsewhere ``e = 0`` and no copy is made (a scaled copy would cost a tenth of the whole computation).
+    """
     top = float(np.max(np.diagonal(sigma))) if sigma.size else 0.0
-    e = 2 * round(math.log2(top) / 2) if top > 0 and math.isfinite(top) else 0
-    return (np.ldexp(sigma, -e) if e else sigma), e
+    if not (top > 0 and math.isfinite(top)) or abs(math.log2(top)) <= 100:
+        return sigma, 0
+    e = 2 * round(math.log2(top) / 2)
+    return np.ldexp(sigma, -e), e
 
 
 def _trace_sqrt_product_unit(s1: np.ndarray, s2: np.ndarray, rtol: float) -> float:
