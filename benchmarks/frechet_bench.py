@@ -16,9 +16,9 @@ default, 1e-9, takes the second eigenvalue path, or the singular values, beyond 
 
 Two covariance spectra: features with a decaying spectrum on an orthogonal basis (condition number ~1e4,
 like pooled CNN features) and the same on a random Gaussian basis (condition number ~3e9, whose product
-Σ1 Σ2 sits near 1/ε, where vatools adds the small singular values from the inverse product). Interleaved runs, each
-timed call in its own forked process right after an untimed one of the same case (see ``_compare.compare``),
-medians of ``--repeats`` with min-max and CPU time; values compared with the 1e-6 goal.
+Σ1 Σ2 sits near 1/ε, where vatools takes the small singular values from the inverse product). Interleaved
+runs, each timed call in its own forked process right after an untimed one of the same case (see
+``_compare.compare``), medians of ``--repeats`` with min-max and CPU time; values compared with the 1e-6 goal.
 """
 
 import argparse

@@ -38,6 +38,9 @@ def run(args) -> int:
 
     if args.kid and any(str(p).endswith(".npz") for p in (args.real, args.fake)):
         raise VatoolsError("--kid needs the feature rows: pass folders, not .npz statistics")
+    rtol = TRACE_RTOL if args.rtol is None else args.rtol
+    if not rtol >= 0.0:      # refused before any feature is extracted
+        raise VatoolsError(f"--rtol: rtol must be a non-negative number, got {args.rtol}")
     rank, world = init_from_env()   # under torchrun: each rank extracts a shard
     clips = args.command == "fvd"
     extractor = (i3d_tfhub if clips else fid_inception)(protocol=args.protocol, device=args.device)
@@ -47,7 +50,7 @@ def run(args) -> int:
         return 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        value = frechet_distance(real, fake, rtol=TRACE_RTOL if args.rtol is None else args.rtol)
+        value = frechet_distance(real, fake, rtol=rtol)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     print(f"{args.command.upper()} {value:.4f} (protocol {args.protocol}, weights sha256 "
