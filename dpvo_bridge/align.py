@@ -347,8 +347,9 @@ def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
     used = None if used is None else used.reshape(-1, T)
     n = src.shape[0]
     s, R, t, flags = np.empty(n), np.empty((n, D, D)), np.empty((n, D)), np.empty(n, np.int64)
-    size = -(-n // -(-n // CHUNK)) if n else 0       # equal passes of at most CHUNK
-    for lo in range(0, n, size or 1):
+    passes = max(1, -(-n // CHUNK))                  # ceil: equal passes of at most CHUNK
+    size = max(1, -(-n // passes))
+    for lo in range(0, n, size):
         part = slice(lo, lo + size)
         ps, pR, pt, pflags = _fit_columns(_component_major(src[part]), _component_major(dst[part]),
                                           _point_major(w, part), _point_major(used, part), all_used, alignment)

@@ -351,7 +351,7 @@ def _trace_sqrt_product_unit(s1: np.ndarray, s2: np.ndarray, rtol: float) -> flo
     (f1, tri1), (f2, tri2) = _factor(s1), _factor(s2)
     if f1.shape[1] == 0 or f2.shape[1] == 0:
         return 0.0
-    blas, lapack = scipy.linalg.blas, scipy.linalg.lapack
+    blas = scipy.linalg.blas
     if tri1 and tri2:   # both Cholesky: a triangular product and a symmetric rank-k update, half the flops
         m = blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)
         gram, upper = blas.dsyrk(1.0, m, trans=1, lower=0), True
@@ -363,20 +363,32 @@ def _trace_sqrt_product_unit(s1: np.ndarray, s2: np.ndarray, rtol: float) -> flo
     total = float(root.sum())
     if bound.sum() <= rtol * total:
         return total
-    if tri1 and tri2:
-        inv1, info1 = lapack.dtrtri(f1, lower=1)
-        inv2, info2 = lapack.dtrtri(f2, lower=1)
-        # an inverse beyond the float range (pivots near 1e-150) leaves the decision to the singular values
-        gram_inv = blas.dsyrk(1.0, blas.dtrmm(1.0, inv2, inv1, lower=1, trans_a=1, side=1), trans=0, lower=0)
-        if info1 == 0 and info2 == 0 and np.isfinite(gram_inv).all():           # Gram of M⁻¹ = F1⁻¹ F2⁻ᵀ
-            inv_root, inv_bound = _inverse_roots_with_bounds(scipy.linalg.eigh(
-                gram_inv, lower=False, eigvals_only=True, check_finite=False, driver="evd"))
-            forward = bound <= inv_bound
-            root = np.where(forward, root, inv_root)
-            total = float(root.sum())
-            if np.where(forward, bound, inv_bound).sum() <= rtol * total:
-                return total
+    inverse = _inverse_side(f1, f2) if tri1 and tri2 else None
+    if inverse is not None:
+        inv_root, inv_bound = inverse
+        forward = bound <= inv_bound
+        root = np.where(forward, root, inv_root)
+        total = float(root.sum())
+        if np.where(forward, bound, inv_bound).sum() <= rtol * total:
+            return total
     return float(scipy.linalg.svdvals(m, check_finite=False).sum())
+
+
+def _inverse_side(f1: np.ndarray, f2: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The singular values of ``M = F2ᵀ F1``, ascending, from the eigenvalues of ``M⁻¹ M⁻ᵀ``, with their bounds.
+
+    ``M⁻¹ = F1⁻¹ F2⁻ᵀ``. ``None`` where an inverse is singular or leaves the float range (pivots near 1e-150).
+    """
+    blas, lapack = scipy.linalg.blas, scipy.linalg.lapack
+    inv1, info1 = lapack.dtrtri(f1, lower=1)
+    inv2, info2 = lapack.dtrtri(f2, lower=1)
+    if info1 != 0 or info2 != 0:
+        return None
+    gram_inv = blas.dsyrk(1.0, blas.dtrmm(1.0, inv2, inv1, lower=1, trans_a=1, side=1), trans=0, lower=0)
+    if not np.isfinite(gram_inv).all():
+        return None
+    return _inverse_roots_with_bounds(
+        scipy.linalg.eigh(gram_inv, lower=False, eigvals_only=True, check_finite=False, driver="evd"))
 
 
 def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True,
