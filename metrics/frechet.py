@@ -255,22 +255,22 @@ def check_same_protocol(a: GaussianStats, b: GaussianStats, action: str) -> None
 
 
 def _factor(sigma: np.ndarray) -> tuple[np.ndarray, bool]:
-    """A factor ``F`` with ``F Fᵀ = sigma``, and whether it is the (lower-triangular) Cholesky factor.
+    """A factor ``U`` with ``Uᵀ U = sigma``, and whether it is the (upper-triangular) Cholesky factor.
 
     Only the lower triangle of ``sigma`` is read (what LAPACK's Cholesky and symmetric eigensolvers do), so an
     input symmetric up to round-off needs no symmetrising copy. A positive definite covariance gets its
-    Cholesky factor. A singular one (n <= d samples, constant
-    features) has none; it gets ``V_r diag(√w_r)`` over the eigenvalues above the round-off floor
-    ``d · ε · max w`` (``d × r``): the eigenvalues below it are indistinguishable from 0, and keeping their
-    noisy square roots (each ~1e-8 of the scale) is what biases the usual closed forms.
+    Cholesky factor, from the Fortran-ordered view of its C-ordered transpose (its lower triangle is that
+    view's upper one: no transposing copy, half the time of ``scipy.linalg.cholesky``). A singular one
+    (n <= d samples, constant features) has none; it gets ``(V_r diag(√w_r))ᵀ`` over the eigenvalues above the
+    round-off floor ``d · ε · max w`` (``r × d``): the eigenvalues below it are indistinguishable from 0, and
+    keeping their noisy square roots (each ~1e-8 of the scale) is what biases the usual closed forms.
     """
-    try:
-        return scipy.linalg.cholesky(sigma, lower=True, check_finite=False), True
-    except np.linalg.LinAlgError:
-        pass
+    u, info = scipy.linalg.lapack.dpotrf(np.ascontiguousarray(sigma).T, lower=0, clean=1)
+    if info == 0:
+        return u, True
     w, v = np.linalg.eigh(sigma, UPLO="L")
     keep = w > len(w) * np.finfo(np.float64).eps * max(w[-1], 0.0)
-    return v[:, keep] * np.sqrt(w[keep]), False
+    return (v[:, keep] * np.sqrt(w[keep])).T, False
 
 
 TRACE_RTOL = 1e-9
@@ -293,39 +293,25 @@ def _roots_with_bounds(lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return root, np.maximum(delta / (np.sqrt(lam + delta) + root), down)
 
 
-def _inverse_roots_with_bounds(mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``1/√μ`` ascending for the ascending eigenvalues ``μ`` of an inverse's Gram, with error bounds.
-
-    With ``δ = ε ‖G⁻¹‖`` the root lies within ``1/√(μ-δ) - 1/√μ`` (unbounded for ``μ <= δ``): accurate for
-    the large ``μ``, the small singular values of the original.
-    """
-    mu = np.clip(mu, 0.0, None)[::-1]
-    delta = np.finfo(np.float64).eps * float(mu[0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        root = 1.0 / np.sqrt(mu)
-        # 1/√(μ-δ) - 1/√μ = δ / (√μ √(μ-δ) (√μ + √(μ-δ))), without cancellation
-        rest = np.sqrt(np.clip(mu - delta, 0.0, None))
-        bound = np.where(mu > delta, delta / (np.sqrt(mu) * rest * (np.sqrt(mu) + rest)), np.inf)
-    return root, bound
-
-
 def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
     """``tr (Σ1^½ Σ2 Σ1^½)^½`` for symmetric positive semi-definite ``Σ1``, ``Σ2``: the nuclear norm ‖F2ᵀ F1‖_*.
 
-    ``Fi`` is the Cholesky factor (the eigen-factor for a singular matrix, see :func:`_factor`). The singular
-    values ``σ`` of ``M = F2ᵀ F1`` come from symmetric eigenvalues (values only, the cheapest dense
-    decomposition) while their error bound stays below ``rtol`` of the sum:
+    ``Σi = Uiᵀ Ui`` with ``Ui`` the Cholesky factor (an eigen-factor for a singular matrix, see
+    :func:`_factor`), so ``Fi = Uiᵀ``. The singular values ``σ`` of ``M = U1 U2ᵀ``, the transpose of ``F2ᵀ F1``,
+    come from one symmetric tridiagonal reduction while their error bound stays below ``rtol`` of the sum:
 
-    1. ``λ = σ²`` of ``MᵀM``: each within ``ε ‖MᵀM‖``, so the small ``σ`` are noise once the product's
-       condition number nears ~1e5-1e8 (see :func:`_roots_with_bounds`);
-    2. then, for two Cholesky factors, also ``1/σ²`` from ``M⁻¹ M⁻ᵀ`` (``M⁻¹ = F1⁻¹ F2⁻ᵀ``, two triangular
-       inverses): accurate for the small ``σ``; each ``σ`` is taken from the side with the smaller bound
-       (like path 1's, the bound is LAPACK's for the computed product; the inverses' own round-off is not in
-       it, and the tests hold the result to 50-digit and singular-value references at 1e-12);
-    3. otherwise the singular values of ``M`` itself, each accurate to ``ε ‖M‖``.
+    1. ``λ = σ²``, the eigenvalues of ``MᵀM`` (values only, the cheapest dense decomposition): each within
+       ``ε ‖MᵀM‖``, so the small ``σ`` are noise once the product's condition number nears ~1e5-1e8 (see
+       :func:`_roots_with_bounds`);
+    2. then the fewest small ``σ`` that bring the bound below ``rtol`` are recomputed from ``M`` itself, as the
+       singular values of ``M Q`` for the invariant subspace ``Q`` of those eigenvalues (eigenvectors of the
+       same reduction): accurate to the square of the subspace's residual (see :func:`_refined_smallest`);
+    3. otherwise the singular values of ``M``, each accurate to ``ε ‖M‖``.
 
-    On d = 2048 (see ``benchmarks/frechet_bench.py``) path 1 takes about 0.75 s, path 2 another 0.6 s and
-    path 3 about 1.4 s more; a larger ``rtol`` (1e-6 still leaves six digits) accepts path 1 more often.
+    Like LAPACK's, the bounds are those of the computed products; the products' own round-off is not in them
+    (the tests hold the result to 50-digit and singular-value references at 1e-12). On d = 2048 (see
+    ``benchmarks/frechet_bench.py``) path 1 takes about 0.65 s, path 2 about a tenth of a second more and
+    path 3 about 1.4 s more.
     """
     if not rtol >= 0.0:
         raise MetricError(f"rtol must be a non-negative number, got {rtol!r}")
@@ -348,47 +334,84 @@ def _unit_scaled(sigma: np.ndarray) -> tuple[np.ndarray, int]:
 
 def _trace_sqrt_product_unit(s1: np.ndarray, s2: np.ndarray, rtol: float) -> float:
     """:func:`trace_sqrt_product` of covariances scaled near unit diagonals."""
-    (f1, tri1), (f2, tri2) = _factor(s1), _factor(s2)
-    if f1.shape[1] == 0 or f2.shape[1] == 0:
+    (u1, tri1), (u2, tri2) = _factor(s1), _factor(s2)
+    if u1.shape[0] == 0 or u2.shape[0] == 0:
         return 0.0
-    blas = scipy.linalg.blas
-    if tri1 and tri2:   # both Cholesky: a triangular product and a symmetric rank-k update, half the flops
-        m = blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)
-        gram, upper = blas.dsyrk(1.0, m, trans=1, lower=0), True
+    blas, lapack = scipy.linalg.blas, scipy.linalg.lapack
+    if tri1 and tri2:   # both Cholesky: a triangular product, half the flops
+        m = blas.dtrmm(1.0, u2, u1, side=1, lower=0, trans_a=1)
     else:
-        m = f2.T @ f1
-        gram, upper = (m.T @ m if m.shape[1] <= m.shape[0] else m @ m.T), False
-    root, bound = _roots_with_bounds(
-        scipy.linalg.eigh(gram, lower=not upper, eigvals_only=True, check_finite=False, driver="evd"))
+        m = u1 @ u2.T
+        m = m if m.shape[0] >= m.shape[1] else m.T   # the same singular values; the Gram of the smaller side
+    n = m.shape[1]
+    lwork = int(lapack.dsytrd_lwork(n, lower=1)[0])
+    reflectors, diag, off, tau, _ = lapack.dsytrd(blas.dsyrk(1.0, m, trans=1, lower=1), lower=1, lwork=lwork,
+                                                  overwrite_a=1)
+    lam = scipy.linalg.eigvalsh_tridiagonal(diag, off, lapack_driver="sterf", check_finite=False)
+    root, bound = _roots_with_bounds(lam)
     total = float(root.sum())
     if bound.sum() <= rtol * total:
         return total
-    inverse = _inverse_side(f1, f2) if tri1 and tri2 else None
-    if inverse is not None:
-        inv_root, inv_bound = inverse
-        forward = bound <= inv_bound
-        root = np.where(forward, root, inv_root)
-        total = float(root.sum())
-        if np.where(forward, bound, inv_bound).sum() <= rtol * total:
-            return total
+    refined = _refined_smallest(m, (reflectors, diag, off, tau), lam, bound, rtol)
+    if refined is not None:
+        return refined
     return float(scipy.linalg.svdvals(m, check_finite=False).sum())
 
 
-def _inverse_side(f1: np.ndarray, f2: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The singular values of ``M = F2ᵀ F1``, ascending, from the eigenvalues of ``M⁻¹ M⁻ᵀ``, with their bounds.
+def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, bound: np.ndarray,
+                      rtol: float) -> float | None:
+    """The sum of ``M``'s singular values with the ``k`` smallest recomputed by Rayleigh-Ritz on ``M`` itself.
 
-    ``M⁻¹ = F1⁻¹ F2⁻ᵀ``. ``None`` where an inverse is singular or leaves the float range (pivots near 1e-150).
+    ``reduction`` is ``dsytrd``'s (lower) tridiagonal reduction of ``G = MᵀM``, ``lam`` its ascending
+    eigenvalues with the bounds of their roots. ``k`` is the widest eigenvalue gap just beyond the fewest small
+    roots whose recomputation leaves the others' bounds within 0.9 of the budget ``rtol · Σσ``.
+
+    With ``Q`` an orthonormal basis of those ``k`` eigenvectors, ``B = M Q`` and ``R = Mᵀ B - Q BᵀB``, the
+    squared singular values of ``B`` (the Ritz values of ``MᵀM`` on ``Q``) lie within ``‖R‖² / δ`` of its
+    ``k`` smallest eigenvalues, ``δ`` their distance from the rest of the spectrum (the quadratic residual
+    bound for symmetric matrices). The residual is that of the exact ``MᵀM``, ~ε‖G‖, not the Gram's
+    round-off, so the bound is typically 1e-4 of the budget. ``None`` where it does not fit, or where ``k``
+    would reach half the size (the singular values of ``M`` then cost no more).
     """
-    blas, lapack = scipy.linalg.blas, scipy.linalg.lapack
-    inv1, info1 = lapack.dtrtri(f1, lower=1)
-    inv2, info2 = lapack.dtrtri(f2, lower=1)
-    if info1 != 0 or info2 != 0:
+    n, eps = len(lam), np.finfo(np.float64).eps
+    root = np.sqrt(np.clip(lam, 0.0, None))
+    budget = rtol * root.sum()
+    tail = np.append(np.cumsum(bound[::-1])[::-1], 0.0)          # tail[k]: the bound of roots k, k+1, …
+    fewest = int(np.argmax(tail <= 0.9 * budget))
+    if fewest == 0 or fewest >= n // 2:
         return None
-    gram_inv = blas.dsyrk(1.0, blas.dtrmm(1.0, inv2, inv1, lower=1, trans_a=1, side=1), trans=0, lower=0)
-    if not np.isfinite(gram_inv).all():
+    # a split a little further if the spectrum has a wider gap there (the Ritz bound falls with the gap)
+    widest = min(n // 2, fewest + fewest // 4 + 8)
+    k = fewest + int(np.argmax(lam[fewest:widest + 1] - lam[fewest - 1:widest]))
+    blas, (reflectors, diag, off, tau) = scipy.linalg.blas, reduction
+    try:
+        _, z = scipy.linalg.eigh_tridiagonal(diag, off, select="i", select_range=(0, k - 1),
+                                             check_finite=False, lapack_driver="stebz")
+    except np.linalg.LinAlgError:
         return None
-    return _inverse_roots_with_bounds(
-        scipy.linalg.eigh(gram_inv, lower=False, eigvals_only=True, check_finite=False, driver="evd"))
+    # back to G's basis: Q = diag(1, Q') with Q' the QR-style reflectors below the subdiagonal (LAPACK dormtr);
+    # a workspace below k·nb + the block reflector's 65·64 would drop dormqr to its unblocked, 5× slower loop
+    z[1:], _, info = scipy.linalg.lapack.dormqr("L", "N", reflectors[1:, :-1], tau, z[1:], lwork=64 * k + 65 * 64)
+    if info != 0:
+        return None
+    # the eigenvectors are orthogonal to round-off: one Cholesky QR step makes them orthonormal
+    q = blas.dtrsm(1.0, scipy.linalg.cholesky(blas.dsyrk(1.0, z, trans=1), check_finite=False), z, side=1)
+    b = blas.dgemm(1.0, m, q)
+    # R = MᵀB - Q BᵀB; its Frobenius norm bounds the spectral one (scipy's BLAS throughout: numpy's own thread
+    # pool, idle until here, would wake up cold)
+    ritz = blas.dgemm(1.0, b, b, trans_a=1)
+    residual = float(np.linalg.norm(blas.dgemm(1.0, m, b, trans_a=1) - blas.dgemm(1.0, q, ritz)))
+    sigma = scipy.linalg.svd(b, compute_uv=False, check_finite=False, lapack_driver="gesvd")   # descending
+    gap = lam[k] - eps * lam[-1] - residual - float(sigma[0]) ** 2    # δ: the rest lies above λ_k - ‖R‖
+    if not gap > 0:
+        return None
+    shift = residual * residual / gap                               # the bound on each σ² of B
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma_bound = np.minimum(np.sqrt(shift), shift / sigma) + eps * float(sigma[0])
+    total = float(sigma.sum() + root[k:].sum())
+    if sigma_bound.sum() + tail[k] > rtol * total:
+        return None
+    return total
 
 
 def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True,

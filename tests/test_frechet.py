@@ -173,40 +173,94 @@ def _refuse_svd(monkeypatch):
     monkeypatch.setattr(frechet.scipy.linalg, "svdvals", refuse)
 
 
-def test_ill_conditioned_trace_term_takes_its_small_roots_from_the_inverse(monkeypatch):
-    # d = 64, scales over 4 decades (condition ~1e10): the roots of MᵀM's eigenvalues carry ε‖MᵀM‖ each,
-    # their bound exceeds TRACE_RTOL and their sum misses the singular values of M by ~8e-9; the small σ from
-    # M⁻¹M⁻ᵀ bring the sum to round-off of the singular-value reference, without computing it
+def _spy_paths(monkeypatch):
+    """Record which path decides: "refined" / "refused" (Rayleigh-Ritz on M) and "svdvals" (all of M)."""
+    import scipy.linalg
+
+    from vatools.metrics import frechet
+
+    calls = []
+    refine, svdvals = frechet._refined_smallest, scipy.linalg.svdvals
+
+    def spy_refine(*args, **kwargs):
+        out = refine(*args, **kwargs)
+        calls.append("refused" if out is None else "refined")
+        return out
+    monkeypatch.setattr(frechet, "_refined_smallest", spy_refine)
+    monkeypatch.setattr(frechet.scipy.linalg, "svdvals",
+                        lambda *args, **kwargs: calls.append("svdvals") or svdvals(*args, **kwargs))
+    return calls
+
+
+def _implementation_m(s1, s2):
+    import scipy.linalg
+
+    f1, f2 = scipy.linalg.cholesky(s1, lower=True), scipy.linalg.cholesky(s2, lower=True)
+    return scipy.linalg.blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)        # the implementation's M = F2ᵀ F1
+
+
+def test_ill_conditioned_trace_term_recomputes_its_small_roots_from_m(monkeypatch):
+    # d = 64, scales over 4 decades (condition ~1e10): the roots of MᵀM's eigenvalues carry ε‖MᵀM‖ each and
+    # their bound (~5e-8 of the sum) exceeds TRACE_RTOL; Rayleigh-Ritz on M for the small ones brings the sum
+    # to round-off of the singular-value reference, without computing it
     import scipy.linalg
 
     from vatools.metrics import frechet
 
     x, y = _ill_conditioned(64, 192, 4, seed=3)
     s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
-    f1, f2 = scipy.linalg.cholesky(s1, lower=True), scipy.linalg.cholesky(s2, lower=True)
-    m = scipy.linalg.blas.dtrmm(1.0, f2, f1, lower=1, trans_a=1)               # the implementation's M, MᵀM
-    reference = scipy.linalg.svdvals(m).sum()
-    roots, bounds = frechet._roots_with_bounds(scipy.linalg.eigh(
-        scipy.linalg.blas.dsyrk(1.0, m, trans=1, lower=0), lower=False, eigvals_only=True, driver="evd"))
-    assert bounds.sum() > frechet.TRACE_RTOL * roots.sum() and abs(roots.sum() - reference) > 1e-9 * reference
+    reference = scipy.linalg.svdvals(_implementation_m(s1, s2)).sum()
+    calls = _spy_paths(monkeypatch)
     _refuse_svd(monkeypatch)
     assert abs(frechet.trace_sqrt_product(s1, s2) - reference) <= 1e-12 * reference
+    assert calls == ["refined"]
 
 
-def test_inverse_side_against_50_digit_reference(monkeypatch):
+def test_refined_roots_come_from_m_not_from_the_eigenvalues(monkeypatch):
+    # the forward eigenvalues may be off by ε‖G‖ each (here they happen to be better): the small ones moved by
+    # that much, their roots miss the sum by > 1e-9, and the refinement, which recomputes the small σ from M
+    # and uses the eigenvalues only to choose the split and bound the gap, still meets the reference to 1e-12
+    import scipy.linalg
+
+    from vatools.metrics import frechet
+
+    x, y = _ill_conditioned(64, 192, 4, seed=3)
+    m = _implementation_m(np.cov(x, rowvar=False), np.cov(y, rowvar=False))
+    reference = scipy.linalg.svdvals(m).sum()
+    reflectors, diag, off, tau, _ = scipy.linalg.lapack.dsytrd(
+        scipy.linalg.blas.dsyrk(1.0, m, trans=1, lower=1), lower=1, lwork=64 * 64)
+    lam = scipy.linalg.eigvalsh_tridiagonal(diag, off, lapack_driver="sterf")
+    eps_g = np.finfo(np.float64).eps * lam[-1]
+    tiny = lam < 1e4 * eps_g                          # the ones a split must recompute: moved by up to ε‖G‖
+    noisy = lam + np.where(tiny, eps_g * np.random.default_rng(0).uniform(0, 1, lam.size), 0.0)
+    root, bound = frechet._roots_with_bounds(noisy)
+    assert abs(root.sum() - reference) > 1e-9 * reference
+    refined = frechet._refined_smallest(m, (reflectors, diag, off, tau), noisy, bound, frechet.TRACE_RTOL)
+    assert refined == pytest.approx(reference, rel=1e-12)
+    # eigenvectors of another matrix (the reduction of M with its diagonal moved by 1e-6 or 1e-9 relative):
+    # the residual leaves no gap, or its bound exceeds the budget, and the sum is refused
+    for moved in (1e-6, 1e-9):
+        other = scipy.linalg.lapack.dsytrd(scipy.linalg.blas.dsyrk(1.0, m * (1 + moved * np.eye(64)), trans=1,
+                                                                   lower=1), lower=1, lwork=64 * 64)
+        assert frechet._refined_smallest(m, other[:4], noisy, bound, frechet.TRACE_RTOL) is None
+
+
+def test_refined_path_against_50_digit_reference(monkeypatch):
     # d = 16, condition ~1e10 (scales over 4 decades on a random basis): the forward bound fails, the
-    # two-sided eigenvalue path decides, and it meets the 50-digit value to round-off
+    # refinement decides, and it meets the 50-digit value to round-off
     from vatools.metrics.frechet import trace_sqrt_product
 
     x, y = _ill_conditioned(16, 48, 4, seed=16)
     exact = _mp_trace_sqrt(x, y)
+    calls = _spy_paths(monkeypatch)
     _refuse_svd(monkeypatch)
     assert trace_sqrt_product(np.cov(x, rowvar=False), np.cov(y, rowvar=False)) == pytest.approx(exact, rel=1e-13)
+    assert calls == ["refined"]
 
 
 def test_a_looser_rtol_accepts_the_forward_roots(monkeypatch):
-    # rtol = 1e-6: the forward bound (~4e-8 of the sum here) is accepted, no inverse is formed, and the
-    # value stays within the bound of the singular-value reference
+    # rtol = 1e-6: the forward bound (~5e-8 of the sum here, above the default 1e-9) is accepted, nothing is
+    # recomputed, and the value stays within the bound of the singular-value reference
     import scipy.linalg
 
     from vatools.metrics import frechet
@@ -214,32 +268,30 @@ def test_a_looser_rtol_accepts_the_forward_roots(monkeypatch):
 
     x, y = _ill_conditioned(64, 192, 4, seed=3)
     s1, s2 = np.cov(x, rowvar=False), np.cov(y, rowvar=False)
-    f1, f2 = scipy.linalg.cholesky(s1, lower=True), scipy.linalg.cholesky(s2, lower=True)
-    reference = scipy.linalg.svdvals(f2.T @ f1).sum()
-    _refuse_svd(monkeypatch)
-    monkeypatch.setattr(frechet.scipy.linalg.lapack, "dtrtri", lambda *a, **k: pytest.fail("inverse formed"))
+    reference = scipy.linalg.svdvals(_implementation_m(s1, s2)).sum()
+    calls = _spy_paths(monkeypatch)
     ours = frechet.trace_sqrt_product(s1, s2, rtol=1e-6)
-    assert 1e-10 * reference < abs(ours - reference) <= 1e-6 * reference
+    assert abs(ours - reference) <= 1e-6 * reference and calls == []
+    frechet.trace_sqrt_product(s1, s2)
+    assert calls == ["refined"]                       # the default bound is not met by the same roots
     with pytest.raises(MetricError, match="rtol"):
         frechet.trace_sqrt_product(s1, s2, rtol=float("nan"))
 
 
+_PADDING = [1.0, 0.5, 2.0, 3.0, 1.5, 0.7]   # well-scaled features: the refined roots stay under half the size
+
+
 @pytest.mark.parametrize("a, b, decisions", [
-    ([1.0, 1e-300, 2.0, 1e-200], [3.0, 1e-10, 1.0, 4.0], ["eigh", "svdvals"]),   # the inverse's Gram overflows
-    ([1.0, 1e-30, 2.0, 1e-20], [3.0, 1e-10, 1.0, 4.0], ["eigh", "eigh", "svdvals"]),  # condition 1e30: no bound holds
-    ([1.0, 1e-150, 2.0], [1e-160, 1.0, 3.0], ["eigh", "eigh"]),              # the inverse side decides
+    ([1.0, 1e-300, 2.0, 1e-200] + _PADDING, [3.0, 1e-10, 1.0, 4.0] + _PADDING[::-1], ["refined"]),   # subnormal λ
+    ([1.0, 1e-30, 2.0, 1e-20] + _PADDING, [3.0, 1e-10, 1.0, 4.0] + _PADDING[::-1], ["refined"]),     # condition 1e30
+    ([1.0, 1e-150, 2.0] + _PADDING, [1e-160, 1.0, 3.0] + _PADDING[::-1], ["refined"]),               # λ near 1e-310
+    ([1.0, 1e-30, 2.0, 1e-20], [3.0, 1e-10, 1.0, 4.0], ["refused", "svdvals"]),   # half the size: all of M
 ])
 def test_diagonal_covariances_with_extreme_pivots(monkeypatch, a, b, decisions):
     # diagonal Σ1, Σ2 commute: (Σ1^½ Σ2 Σ1^½)^½ = diag(√(a_i b_i)), so the trace term is Σ √(a_i b_i)
-    import scipy.linalg
-
     from vatools.metrics import frechet
 
-    calls = []
-    for name in ("eigh", "svdvals"):
-        original = getattr(scipy.linalg, name)
-        monkeypatch.setattr(frechet.scipy.linalg, name,
-                            lambda *args, _f=original, _n=name, **kw: calls.append(_n) or _f(*args, **kw))
+    calls = _spy_paths(monkeypatch)
     a, b = np.array(a), np.array(b)
     assert frechet.trace_sqrt_product(np.diag(a), np.diag(b)) == pytest.approx(np.sqrt(a * b).sum(), rel=1e-14)
     assert calls == decisions
