@@ -391,7 +391,8 @@ def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, bound: n
         return None
     # back to G's basis: Q = diag(1, Q') with Q' the QR-style reflectors below the subdiagonal (LAPACK dormtr);
     # a workspace below k·nb + the block reflector's 65·64 would drop dormqr to its unblocked, 5× slower loop
-    z[1:], _, info = scipy.linalg.lapack.dormqr("L", "N", reflectors[1:, :-1], tau, z[1:], lwork=64 * k + 65 * 64)
+    z[1:], _, info = scipy.linalg.lapack.dormqr("L", "N", _below_subdiagonal(reflectors), tau, z[1:],
+                                                lwork=64 * k + 65 * 64)
     if info != 0:
         return None
     # the eigenvectors are orthogonal to round-off: one Cholesky QR step makes them orthonormal
@@ -412,6 +413,19 @@ def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, bound: n
     if sigma_bound.sum() + tail[k] > rtol * total:
         return None
     return total
+
+
+def _below_subdiagonal(reflectors: np.ndarray) -> np.ndarray:
+    """``reflectors[1:, :-1]`` as a Fortran-ordered array, moved within ``reflectors``' own memory (overwritten).
+
+    LAPACK takes the block only as a contiguous array; a fresh 8 (n-1)² byte copy costs 10-90 ms at n = 2048
+    in page faults alone, the in-place move of its columns (each to a lower address) about 5 ms.
+    """
+    n = reflectors.shape[0]
+    flat = reflectors.ravel(order="F")      # a view: the reduction's matrix is Fortran-ordered
+    for j in range(n - 1):
+        flat[j * (n - 1):(j + 1) * (n - 1)] = flat[j * n + 1:(j + 1) * n]
+    return flat[:(n - 1) ** 2].reshape((n - 1, n - 1), order="F")
 
 
 def frechet_distance_from_moments(mu1, sigma1, mu2, sigma2, *, clip: bool = True,

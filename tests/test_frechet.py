@@ -382,3 +382,13 @@ def test_pytorch_fid_statistics_files_read_and_write(tmp_path, caplog):
     with pytest.raises(MetricError, match="neither a vatools statistics file"):
         np.savez(tmp_path / "other.npz", a=np.zeros(3))
         GaussianStats.load(tmp_path / "other.npz")
+
+
+def test_reflector_block_moved_in_place_equals_the_slice():
+    # LAPACK's dormqr needs reflectors[1:, :-1] contiguous; the block is moved within the array's own memory
+    from vatools.metrics.frechet import _below_subdiagonal
+
+    a = np.asfortranarray(np.random.default_rng(5).normal(size=(9, 9)))
+    expected = a[1:, :-1].copy()
+    block = _below_subdiagonal(a)
+    assert np.array_equal(block, expected) and block.flags.f_contiguous and np.shares_memory(block, a)
