@@ -403,7 +403,7 @@ def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, bound: n
     ritz = blas.dgemm(1.0, b, b, trans_a=1)
     residual = float(np.linalg.norm(blas.dgemm(1.0, m, b, trans_a=1) - blas.dgemm(1.0, q, ritz)))
     sigma = scipy.linalg.svd(b, compute_uv=False, check_finite=False, lapack_driver="gesvd")   # descending
-    gap = lam[k] - eps * lam[-1] - residual - float(sigma[0]) ** 2    # δ: the rest lies above λ_k - ‖R‖
+    gap = lam[k] - eps * lam[-1] - residual - float(sigma[0]) ** 2    # δ: the rest lies above λ_k - ε‖G‖ - ‖R‖
     if not gap > 0:
         return None
     shift = residual * residual / gap                               # the bound on each σ² of B
