@@ -392,3 +392,32 @@ def test_reflector_block_moved_in_place_equals_the_slice():
     expected = a[1:, :-1].copy()
     block = _below_subdiagonal(a)
     assert np.array_equal(block, expected) and block.flags.f_contiguous and np.shares_memory(block, a)
+
+
+def test_random_spectra_stay_within_rtol_of_the_exact_factors():
+    # 40 random cases (d 4-60, n from 2 to 3d: rank-deficient ones included, spectra over 0-6 decades on
+    # random, orthogonal and permuted bases, some with a constant feature): the trace term is the nuclear norm
+    # of Ax Byᵀ for the exact sample factors A = (x - mean) / √(n-1); every path must stay within rtol
+    import scipy.linalg
+
+    from vatools.metrics.frechet import TRACE_RTOL, trace_sqrt_product
+
+    rng = np.random.default_rng(123)
+    for _ in range(40):
+        d = int(rng.integers(4, 61))
+        n = int(rng.integers(2, 3 * d + 10))
+        basis = rng.normal(size=(d, d)) / np.sqrt(d)
+        kind = rng.integers(0, 3)
+        if kind == 1:
+            basis = np.linalg.qr(basis)[0]
+        scales = 10.0 ** -np.linspace(0, rng.uniform(0, 6), d)
+        if kind == 2:
+            scales = rng.permutation(scales)
+        x = (rng.normal(size=(n, d)) * scales) @ basis
+        y = (rng.normal(size=(n, d)) * scales * rng.uniform(0.5, 2.0, d)) @ basis + 0.01
+        if rng.random() < 0.1:
+            x[:, 0] = 1.0
+        ax, by = ((z - z.mean(0)) / np.sqrt(n - 1) for z in (x, y))
+        exact = scipy.linalg.svdvals(ax @ by.T).sum()
+        ours = trace_sqrt_product(np.cov(x, rowvar=False), np.cov(y, rowvar=False))
+        assert abs(ours - exact) <= TRACE_RTOL * exact, (d, n)
