@@ -15,8 +15,9 @@ for any factors ``Σi = Fi Fiᵀ``: the eigenvalues of ``Σ1^½ Σ2 Σ1^½`` are
 which are those of ``(F2ᵀ F1)ᵀ (F2ᵀ F1)``, the squared singular values of ``F2ᵀ F1``. No complex ``sqrtm``, no
 ``eps`` retry, no square root of a matrix (see :func:`trace_sqrt_product`).
 
-Threads: every step is one LAPACK/BLAS call on the whole matrix, run on the BLAS library's thread pool
-(OpenBLAS in numpy's wheels: ``OPENBLAS_NUM_THREADS``, else one thread per core); nothing here spawns threads.
+Threads: every heavy step is one LAPACK/BLAS call on the whole matrix, run on the BLAS library's thread pool
+(the OpenBLAS that scipy's and numpy's wheels each bundle: ``OPENBLAS_NUM_THREADS``, else one thread per core;
+the trace term's products and decompositions use scipy's); nothing here spawns threads.
 """
 
 from __future__ import annotations
