@@ -311,7 +311,7 @@ def trace_sqrt_product(sigma1, sigma2, *, rtol: float = TRACE_RTOL) -> float:
 
     Like LAPACK's, the bounds are those of the computed products; the products' own round-off is not in them
     (the tests hold the result to 50-digit and singular-value references at 1e-12). On d = 2048 (see
-    ``benchmarks/frechet_bench.py``) path 1 takes about 0.65 s, path 2 about a tenth of a second more and
+    ``benchmarks/frechet_bench.py``) path 1 takes 0.75-1.1 s, path 2 about a tenth of a second more and
     path 3 about 1.4 s more.
     """
     if not rtol >= 0.0:
@@ -353,18 +353,18 @@ def _trace_sqrt_product_unit(s1: np.ndarray, s2: np.ndarray, rtol: float) -> flo
     total = float(root.sum())
     if bound.sum() <= rtol * total:
         return total
-    refined = _refined_smallest(m, (reflectors, diag, off, tau), lam, bound, rtol)
+    refined = _refined_smallest(m, (reflectors, diag, off, tau), lam, root, bound, rtol)
     if refined is not None:
         return refined
     return float(scipy.linalg.svdvals(m, check_finite=False).sum())
 
 
-def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, bound: np.ndarray,
+def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, root: np.ndarray, bound: np.ndarray,
                       rtol: float) -> float | None:
     """The sum of ``M``'s singular values with the ``k`` smallest recomputed by Rayleigh-Ritz on ``M`` itself.
 
     ``reduction`` is ``dsytrd``'s (lower) tridiagonal reduction of ``G = MᵀM``, ``lam`` its ascending
-    eigenvalues with the bounds of their roots. ``k`` is the widest eigenvalue gap just beyond the fewest small
+    eigenvalues, their roots and the roots' bounds. ``k`` is the widest eigenvalue gap just beyond the fewest small
     roots whose recomputation leaves the others' bounds within 0.9 of the budget ``rtol · Σσ``.
 
     With ``Q`` an orthonormal basis of those ``k`` eigenvectors, ``B = M Q`` and ``R = Mᵀ B - Q BᵀB``, the
@@ -375,7 +375,6 @@ def _refined_smallest(m: np.ndarray, reduction: tuple, lam: np.ndarray, bound: n
     would reach half the size (the singular values of ``M`` then cost no more).
     """
     n, eps = len(lam), np.finfo(np.float64).eps
-    root = np.sqrt(np.clip(lam, 0.0, None))
     budget = rtol * root.sum()
     tail = np.append(np.cumsum(bound[::-1])[::-1], 0.0)          # tail[k]: the bound of roots k, k+1, …
     fewest = int(np.argmax(tail <= 0.9 * budget))

@@ -235,14 +235,14 @@ def test_refined_roots_come_from_m_not_from_the_eigenvalues(monkeypatch):
     noisy = lam + np.where(tiny, eps_g * np.random.default_rng(0).uniform(0, 1, lam.size), 0.0)
     root, bound = frechet._roots_with_bounds(noisy)
     assert abs(root.sum() - reference) > 1e-9 * reference
-    refined = frechet._refined_smallest(m, (reflectors, diag, off, tau), noisy, bound, frechet.TRACE_RTOL)
+    refined = frechet._refined_smallest(m, (reflectors, diag, off, tau), noisy, root, bound, frechet.TRACE_RTOL)
     assert refined == pytest.approx(reference, rel=1e-12)
     # eigenvectors of another matrix (the reduction of M with its diagonal moved by 1e-6 or 1e-9 relative):
     # the residual leaves no gap, or its bound exceeds the budget, and the sum is refused
     for moved in (1e-6, 1e-9):
         other = scipy.linalg.lapack.dsytrd(scipy.linalg.blas.dsyrk(1.0, m * (1 + moved * np.eye(64)), trans=1,
                                                                    lower=1), lower=1, lwork=64 * 64)
-        assert frechet._refined_smallest(m, other[:4], noisy, bound, frechet.TRACE_RTOL) is None
+        assert frechet._refined_smallest(m, other[:4], noisy, root, bound, frechet.TRACE_RTOL) is None
 
 
 def test_refined_path_against_50_digit_reference(monkeypatch):
