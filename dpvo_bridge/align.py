@@ -9,8 +9,9 @@ proper rotation (det R = +1: a mirrored estimate is never forgiven by a reflecti
   ``s = hypot(a, b) / Σ w ‖x̃‖²``, ``t = ȳ − s R x̄``.
 - D = 3: SVD of the weighted cross-covariance ``C = Σ w ỹ x̃ᵀ = U D Vᵀ``, ``R = U S Vᵀ`` with
   ``S = diag(1, 1, sign(det U det V))``, ``s = tr(D S) / Σ w ‖x̃‖²``. The SVD is computed for the whole
-  batch at once without LAPACK's per-matrix calls (:func:`proper_rotation_3d`): cyclic Jacobi on ``CᵀC``
-  gives V, Gram-Schmidt on ``C V`` gives a proper U, and the sign of the smallest singular value carries S.
+  batch at once without LAPACK's per-matrix calls (:func:`proper_rotation_3d`): eigenvectors of ``CᵀC``
+  (one in closed form), refined by one-sided Jacobi on ``C V``, give V, Gram-Schmidt on ``C V`` gives a
+  proper U, and the sign of the smallest singular value carries S.
 
 Degenerate inputs have a defined outcome, reported in ``flags`` (an :class:`AlignFlag` bit set per batch
 element) instead of an exception; tolerances are relative to the data's own magnitude:
@@ -92,7 +93,12 @@ class UmeyamaResult(NamedTuple):
 
 
 def _prepare(src, dst, weights):
-    """Checked float64 inputs, the weights, the used-point mask and whether every point is used."""
+    """Checked float64 inputs, the weights, the used-point mask and whether every point is used.
+
+    Without weights the finiteness check is left to the fit's passes (:func:`_fit`), which see it for free in
+    the largest norms they compute anyway; with weights non-finite values at unused points are allowed and
+    zeroed here.
+    """
     src = np.asarray(src, np.float64)
     dst = np.asarray(dst, np.float64)
     if src.shape != dst.shape:
@@ -102,28 +108,40 @@ def _prepare(src, dst, weights):
     if src.shape[-2] == 0:
         raise AlignmentError("no points to align (T = 0)")
     if weights is None:
-        w, used, all_used = None, None, True
-    else:
-        w = np.asarray(weights, np.float64)
-        if w.shape != src.shape[:-1]:
-            raise AlignmentError(f"weights {w.shape} must have shape {src.shape[:-1]}")
-        if (w < 0).any() or not np.isfinite(w).all():
-            raise AlignmentError("weights must be finite and non-negative")
-        used = w > 0
-        all_used = bool(used.all())
+        return src, dst, None, None, True
+    w = np.asarray(weights, np.float64)
+    if w.shape != src.shape[:-1]:
+        raise AlignmentError(f"weights {w.shape} must have shape {src.shape[:-1]}")
+    if (w < 0).any() or not np.isfinite(w).all():
+        raise AlignmentError("weights must be finite and non-negative")
+    used = w > 0
+    all_used = bool(used.all())
     if np.isfinite(src).all() and np.isfinite(dst).all():   # the common case: one pass, no copies
         return src, dst, w, used, all_used
-    used = np.ones(src.shape[:-1], bool) if used is None else used
-    bad = ~(np.isfinite(src).all(-1) & np.isfinite(dst).all(-1)) & used
-    if bad.any():
-        idx = np.argwhere(bad)[0]
-        batch = tuple(int(i) for i in idx[:-1])
-        raise AlignmentError(f"non-finite value at batch index {batch}, point {int(idx[-1])}; mask it with "
-                             "weights=0 or valid=False")
+    _check_finite(src, dst, used)
     # zero out unused points so that NaN filler never reaches a sum
     src = np.where(used[..., None], src, 0.0)
     dst = np.where(used[..., None], dst, 0.0)
     return src, dst, w, used, all_used
+
+
+def _check_finite(src, dst, used=None, batch=None, offset=0):
+    """Raise naming the first non-finite value at a used point of ``(..., T, D)`` inputs.
+
+    ``batch`` and ``offset`` place a pass ``(n, T, D)`` of a flattened batch back in the caller's batch shape.
+    """
+    bad = ~(np.isfinite(src).all(-1) & np.isfinite(dst).all(-1))
+    if used is not None:
+        bad &= used
+    if bad.any():
+        idx = np.argwhere(bad)[0]
+        where = idx[:-1] if batch is None else np.unravel_index(offset + idx[0], batch)
+        raise AlignmentError(f"non-finite value at batch index {tuple(int(i) for i in where)}, point "
+                             f"{int(idx[-1])}; mask it with weights=0 or valid=False")
+
+
+class _NotFinite(Exception):
+    """A pass's largest norm is not finite: a non-finite input, or a finite one whose square overflows."""
 
 
 # The fit works on component-major arrays: points ``(D, T, n)`` and weights ``(T, n)`` for a flattened batch of
@@ -208,51 +226,64 @@ def _any_orthogonal(u):
     return _normalise([ei - ue * ui for ei, ui in zip(e, u, strict=True)], lambda: e)
 
 
-def _jacobi_eigen_sym3(a, max_sweeps: int = 8):
-    """Eigenvalues and eigenvectors of symmetric 3×3 matrices given as entries ``a[i][j]`` (``(n,)`` arrays).
+def _eigen_start(K):
+    """Eigenvectors of ``K = CᵀC`` to start the one-sided Jacobi from: three orthonormal 3-vectors.
 
-    Returns the three eigenvalues and the three eigenvectors (each a 3-vector of component arrays).
-
-    Cyclic Jacobi, vectorised over the batch: each rotation zeroes one off-diagonal entry (the rotation
-    angle from ``t = 2 a_pq sign(d) / (|d| + √(d² + 4 a_pq²))``, ``d = a_qq − a_pp``, which cannot
-    overflow or divide by 0). Convergence is quadratic: 4 sweeps take the off-diagonal mass of random
-    matrices below 1e-20 of the diagonal; sweeps stop after ``max_sweeps`` or once every matrix is below
-    ``1e-3 ε`` of its scale, where another rotation would change no entry by more than round-off.
+    ``K`` holds symmetric 3×3 entries ``K[i][j]`` of ``(n,)`` arrays, positive semi-definite and of order 1
+    (``C`` is scaled to a largest entry of 1). One eigenvector ``v`` comes in closed form: the extreme
+    eigenvalues from the trigonometric solution of the characteristic cubic (absolute error ~ε), the one
+    farther from the middle eigenvalue chosen, and ``v`` the largest cross product of two rows of ``K − λI``
+    (error ~ε / relative gap). A branch-free orthonormal completion of ``v`` (Duff et al., JCGT 6(1), 2017),
+    turned by one Jacobi rotation that diagonalises its 2×2 block of ``K``, gives the other two. That is as
+    accurate as ``K``'s eigenvectors get (three sweeps of two-sided Jacobi give the same) with about 80 % of
+    the operations; where eigenvalues cluster, the one-sided Jacobi sweeps once more.
     """
-    shape = a[0][0].shape
-    a = [list(row) for row in a]
-    zero = np.zeros(shape)
-    V = [[zero] * 3 for _ in range(3)]      # the identity, set by the first two rotations' few entries below
-    tiny = np.finfo(np.float64).tiny
-    scale = np.abs(a[0][0]) + np.abs(a[1][1]) + np.abs(a[2][2])
-    for sweep in range(max_sweeps):
-        for k, (p, q, r) in enumerate(((0, 1, 2), (0, 2, 1), (1, 2, 0))):
-            apq, app, aqq = a[p][q], a[p][p], a[q][q]
-            d = aqq - app
-            apq2 = apq + apq
-            den = np.abs(d) + np.sqrt(d * d + apq2 * apq2) + tiny     # tiny: apq = d = 0 gives t = 0
-            t = apq2 * np.copysign(1.0, d) / den
-            c = 1.0 / np.sqrt(t * t + 1.0)
-            s = t * c
-            tapq = t * apq
-            a[p][p], a[q][q] = app - tapq, aqq + tapq
-            a[p][q] = a[q][p] = zero
-            arp, arq = a[r][p], a[r][q]
-            a[r][p] = a[p][r] = c * arp - s * arq
-            a[r][q] = a[q][r] = s * arp + c * arq
-            if sweep == 0 and k == 0:      # (0, 1) on the identity
-                V = [[c, s, zero], [-s, c, zero], [zero, zero, zero]]
-            elif sweep == 0 and k == 1:    # (0, 2) where V[0][2] = V[1][2] = V[2][0] = 0 and V[2][2] = 1
-                V = [[c * V[0][0], V[0][1], s * V[0][0]], [c * V[1][0], V[1][1], s * V[1][0]], [-s, zero, c]]
-            else:
-                for i in range(3):
-                    vip, viq = V[i][p], V[i][q]
-                    V[i][p], V[i][q] = c * vip - s * viq, s * vip + c * viq
-        if 2 <= sweep < max_sweeps - 1:
-            off = np.abs(a[0][1]) + np.abs(a[0][2]) + np.abs(a[1][2])
-            if (off <= 1e-3 * np.finfo(np.float64).eps * scale).all():
-                break
-    return [a[0][0], a[1][1], a[2][2]], [[V[0][j], V[1][j], V[2][j]] for j in range(3)]
+    k00, k11, k22, k01, k02, k12 = K[0][0], K[1][1], K[2][2], K[0][1], K[0][2], K[1][2]
+    q = (k00 + k11 + k22) / 3.0
+    a, b, c = k00 - q, k11 - q, k22 - q
+    off = k01 * k01 + k02 * k02 + k12 * k12
+    p = np.sqrt((a * a + b * b + c * c + 2.0 * off) / 6.0)
+    det = a * (b * c - k12 * k12) - k01 * (k01 * c - k12 * k02) + k02 * (k01 * k12 - b * k02)
+    p3 = p * p * p
+    r = np.clip(0.5 * det / np.where(p3 > 0, p3, 1.0), -1.0, 1.0)      # p = 0: K = qI, any vector will do
+    # λ1, λ3 = q + 2p cos(φ), q + 2p cos(φ + 2π/3) with φ = arccos(r) / 3 in [0, π/3]; the second from the
+    # first by the angle sum, one cosine (numpy's is slow) and a square root
+    cos = np.cos(np.arccos(r) / 3.0)
+    sin = np.sqrt((1.0 - cos) * (1.0 + cos))
+    lam1 = q + (p + p) * cos
+    lam3 = q - p * (cos + np.sqrt(3.0) * sin)
+    lam2 = 3.0 * q - lam1 - lam3
+    lam = np.where(lam1 - lam2 >= lam2 - lam3, lam1, lam3)
+    r0 = [k00 - lam, k01, k02]
+    r1 = [k01, k11 - lam, k12]
+    r2 = [k02, k12, k22 - lam]
+    best = _cross(r0, r1)
+    best_n = _dot(best, best)
+    for cand in (_cross(r0, r2), _cross(r1, r2)):
+        cn = _dot(cand, cand)
+        better = cn > best_n
+        best = [np.where(better, x, y) for x, y in zip(cand, best, strict=True)]
+        best_n = np.where(better, cn, best_n)
+    zero = np.zeros(q.shape)
+    v = _normalise(best, lambda: [zero, zero, zero + 1.0])
+    sign = np.copysign(1.0, v[2])
+    a = -1.0 / (sign + v[2])
+    b = v[0] * v[1] * a
+    w1 = [1.0 + sign * v[0] * v[0] * a, sign * b, -sign * v[0]]
+    w2 = [b, sign + v[1] * v[1] * a, -v[1]]
+    # one Jacobi rotation diagonalises K's 2×2 block on the completion (the angle as in the one-sided sweeps)
+    Kw1 = [k00 * w1[0] + k01 * w1[1] + k02 * w1[2], k01 * w1[0] + k11 * w1[1] + k12 * w1[2],
+           k02 * w1[0] + k12 * w1[1] + k22 * w1[2]]
+    Kw2 = [k00 * w2[0] + k01 * w2[1] + k02 * w2[2], k01 * w2[0] + k11 * w2[1] + k12 * w2[2],
+           k02 * w2[0] + k12 * w2[1] + k22 * w2[2]]
+    app, aqq, apq = _dot(w1, Kw1), _dot(w2, Kw2), _dot(w1, Kw2)
+    d = aqq - app
+    apq2 = apq + apq
+    t = apq2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
+    cs = 1.0 / np.sqrt(t * t + 1.0)
+    sn = t * cs
+    return [[cs * x - sn * y for x, y in zip(w1, w2, strict=True)],
+            [sn * x + cs * y for x, y in zip(w1, w2, strict=True)], v]
 
 
 def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
@@ -262,8 +293,8 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     singular values coincide — collinear points — any maximiser is as good, and this may pick another one
     than LAPACK). V holds the eigenvectors of ``CᵀC`` sorted by eigenvalue; ``B = C V`` has orthogonal columns
     ``d_i u_i`` (made orthogonal to ε by one-sided Jacobi); U comes from Gram-Schmidt on the two largest and
-    ``u3 = u1 × u2``, so U is proper and
-    ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns (rank-deficient C) get any orthogonal completion.
+    ``u3 = u1 × u2``, so U is proper and ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns (rank-deficient
+    C) get any orthogonal completion. Any finite scale of C works: it is scaled to a largest entry of 1 first.
     """
     C = np.asarray(C, np.float64)
     batch = C.shape[:-2]
@@ -273,15 +304,18 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
 
 def _proper_rotation_entries(c):
     """:func:`proper_rotation_3d` for ``(3, 3, n)`` contiguous entries: ``R (3, 3, n)`` and the trace ``(n,)``."""
+    # the rotation does not depend on C's scale: scaled to a largest entry of 1, no product over- or underflows
+    scale = np.abs(c).max((0, 1))
+    c = c * (1.0 / np.where(scale > 0, scale, 1.0))
     K = [[None] * 3 for _ in range(3)]
     for i in range(3):
         for j in range(i, 3):
             K[i][j] = K[j][i] = c[0, i] * c[0, j] + c[1, i] * c[1, j] + c[2, i] * c[2, j]
-    lam, vec = _jacobi_eigen_sym3(K, max_sweeps=3)
+    vec = _eigen_start(K)
     # CᵀC squares C's condition number; one-sided Jacobi on B = C V (rotating pairs of columns of B, and of V
-    # with them, until the columns are orthogonal) brings V to the accuracy of C's own terms. From the two-sided
-    # start one sweep usually suffices; sweeps go on until every pair was orthogonal to 8ε (the round-off of
-    # the dot product itself) before its rotation.
+    # with them, until the columns are orthogonal) brings V to the accuracy of C's own terms. From eigenvectors
+    # of K one sweep usually suffices; sweeps go on until every pair was orthogonal to 8ε (the round-off of the
+    # dot product itself) before its rotation.
     B = [[c[r, 0] * v[0] + c[r, 1] * v[1] + c[r, 2] * v[2] for r in range(3)] for v in vec]
     tiny, eps = np.finfo(np.float64).tiny, np.finfo(np.float64).eps
     for _ in range(6):
@@ -289,9 +323,11 @@ def _proper_rotation_entries(c):
         lam = [_dot(b, b) for b in B]      # the column norms, kept up to date through the sweep's rotations
         for p, q in ((0, 1), (0, 2), (1, 2)):
             alpha, beta, gamma = lam[p], lam[q], _dot(B[p], B[q])
-            # orthogonal to round-off, or one column is round-off itself (rank-deficient C: any angle will do)
-            pair_orthogonal = bool(((np.abs(gamma) <= 8 * eps * np.sqrt(alpha * beta))
-                                    | (np.minimum(alpha, beta) <= 64 * eps * eps * np.maximum(alpha, beta))).all())
+            # orthogonal to round-off (|γ| ≤ 8ε √(αβ), squared), or one column is round-off itself (rank-deficient
+            # C: any angle will do), which is tested only where the first test fails somewhere
+            near = gamma * gamma <= 64 * eps * eps * (alpha * beta)
+            pair_orthogonal = bool(near.all()) or bool(
+                (near | (np.minimum(alpha, beta) <= 64 * eps * eps * np.maximum(alpha, beta))).all())
             orthogonal &= pair_orthogonal
             if pair_orthogonal:     # the rotation would move round-off only
                 continue
@@ -331,7 +367,7 @@ def _proper_rotation_entries(c):
     for i in range(3):
         for j in range(3):
             R[i, j] = u1[i] * v1[j] + u2[i] * v2[j] + u3p[i] * v3[j]
-    return R, _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
+    return R, (_dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)) * scale
 
 
 CHUNK = 4096
@@ -351,17 +387,25 @@ def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
     size = max(1, -(-n // passes))
     for lo in range(0, n, size):
         part = slice(lo, lo + size)
-        ps, pR, pt, pflags = _fit_columns(_component_major(src[part]), _component_major(dst[part]),
-                                          _point_major(w, part), _point_major(used, part), all_used, alignment)
+        columns = (_point_major(w, part), _point_major(used, part), all_used, alignment)
+        try:
+            ps, pR, pt, pflags = _fit_columns(src[part], dst[part], *columns, check_finite=w is None)
+        except _NotFinite:
+            _check_finite(src[part], dst[part], batch=batch, offset=lo)
+            ps, pR, pt, pflags = _fit_columns(src[part], dst[part], *columns, check_finite=False)  # beyond 1e154
         s[part], R[part], t[part], flags[part] = ps, np.moveaxis(pR, -1, 0), pt.T, pflags
     return UmeyamaResult(s.reshape(batch), R.reshape(*batch, D, D), t.reshape(*batch, D), flags.reshape(batch))
 
 
-def _fit_columns(x, y, w, used, all_used, alignment):
+def _fit_columns(src, dst, w, used, all_used, alignment, check_finite):
     """The fit for component-major points ``x, y (D, T, n)`` (centred in place), weights and used mask ``(T, n)``.
+
+    With ``check_finite`` it raises :class:`_NotFinite` where the largest norm of a used point is not finite
+    (NaN and infinity propagate into it: no extra pass over the points).
 
     Returns ``s (n,)``, ``R (D, D, n)``, ``t (D, n)`` and the flags ``(n,)``.
     """
+    x, y = _component_major(src), _component_major(dst)
     D, T, n = x.shape
     count = used.sum(0) if used is not None else np.full(n, T)
     W = w.sum(0) if w is not None else count.astype(np.float64)
@@ -376,6 +420,8 @@ def _fit_columns(x, y, w, used, all_used, alignment):
         mu_x = _wsum(w, x) / W_safe
         mu_y = _wsum(w, y) / W_safe
         largest_x, largest_y = _largest_norm2(x, used), _largest_norm2(y, used)
+        if check_finite and not (np.isfinite(largest_x).all() and np.isfinite(largest_y).all()):
+            raise _NotFinite
         if alignment not in (Alignment.SCALE_ONLY, Alignment.ORIGIN_SIM):    # the anchored fits keep the origin
             x -= mu_x[:, None]
             y -= mu_y[:, None]
@@ -401,7 +447,9 @@ def _fit_columns(x, y, w, used, all_used, alignment):
                 R = np.stack([np.stack([cos, -sin]), np.stack([sin, cos])])
                 trace = np.hypot(a, b)
             else:
-                R, trace = _proper_rotation_entries(np.einsum("itn,jtn->ijn", wy, x))   # C = Σ w ỹ x̃ᵀ
+                C = np.einsum("itn,jtn->ijn", wy, x)     # C = Σ w ỹ x̃ᵀ
+                del x, y, wy                               # the rotation's arrays then stay in cache
+                R, trace = _proper_rotation_entries(C)
             if alignment in (Alignment.SIM, Alignment.ORIGIN_SIM):
                 s = trace / np.where(sx > 0, sx, 1.0)
             if alignment in (Alignment.SE, Alignment.SIM):

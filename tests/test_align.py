@@ -163,6 +163,24 @@ def test_nan_names_the_batch_index_and_shape_mismatch():
         umeyama(np.zeros((4, 4)), np.zeros((4, 4)))
 
 
+def test_non_finite_values_are_found_in_any_pass(monkeypatch):
+    # without weights the finite check rides on each pass's largest norms: a NaN or an infinity in the last
+    # of several passes still names its batch index, and finite values whose squares overflow (1e200) are
+    # not mistaken for non-finite ones
+    import vatools.dpvo_bridge.align as align
+
+    monkeypatch.setattr(align, "CHUNK", 4)
+    rng = np.random.default_rng(8)
+    src, dst = rng.normal(size=(3, 5, 6, 3)), rng.normal(size=(3, 5, 6, 3))
+    for bad, where in ((np.nan, (2, 4, 5, 1)), (-np.inf, (1, 0, 0, 2)), (np.inf, (0, 3, 2, 0))):
+        for a, b in ((src.copy(), dst), (src, dst.copy())):
+            (a if b is dst else b)[where] = bad
+            with pytest.raises(AlignmentError, match=rf"batch index \({where[0]}, {where[1]}\), point {where[2]}"):
+                umeyama(a, b)
+    huge = umeyama(src * 1e200, dst * 1e200)
+    assert huge.s.shape == (3, 5)
+
+
 def test_other_alignments():
     rng = np.random.default_rng(5)
     x = rng.normal(size=(8, 2))
@@ -233,3 +251,26 @@ def test_collinear_3d_rotation_is_a_maximiser():
     assert np.allclose(np.einsum("nij,nij->n", R, C), trace0, rtol=1e-12)   # tr(Rᵀ C) reaches the maximum
     R0, _ = proper_rotation_3d(np.zeros((1, 3, 3)))
     assert np.array_equal(R0[0], np.eye(3))                                 # nothing to align: identity
+
+
+def test_3d_rotation_at_extreme_scales_and_on_special_matrices():
+    # C between 1e-150 and 1e150 (K = CᵀC between 1e-300 and 1e300: the eigenvector start works on K scaled
+    # by its trace), diagonal and permuted matrices with repeated, zero and negative entries, small integer
+    # matrices (exact ties): every rotation is proper and reaches the maximum tr(D S) of the SVD recipe
+    import itertools
+
+    from vatools.dpvo_bridge.align import proper_rotation_3d
+
+    rng = np.random.default_rng(13)
+    cycle = np.eye(3)[[2, 0, 1]]
+    special = [m for d in itertools.product([0.0, 1.0, 2.0, -1.0, 1e-8, 1e8], repeat=3)
+               for m in (np.diag(d), cycle @ np.diag(d), np.diag(d) @ cycle.T)]
+    C = np.concatenate([np.stack(special), rng.integers(-2, 3, size=(2000, 3, 3)).astype(float),
+                        rng.normal(size=(300, 3, 3)) * 1e-150, rng.normal(size=(300, 3, 3)) * 1e150])
+    R, trace = proper_rotation_3d(C)
+    _, trace0 = _svd_recipe(C)
+    scale = np.maximum(np.linalg.svd(C, compute_uv=False)[:, 0], np.finfo(float).tiny)
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert np.allclose(np.swapaxes(R, -1, -2) @ R, np.eye(3), atol=1e-12)
+    assert np.all(np.abs(trace - trace0) <= 1e-13 * scale)
+    assert np.all(np.abs(np.einsum("nij,nij->n", R, C) - trace0) <= 1e-13 * scale)
