@@ -227,7 +227,7 @@ def _any_orthogonal(u):
 
 
 def _eigen_start(K):
-    """Eigenvectors of ``K = CᵀC`` to start the one-sided Jacobi from: three orthonormal 3-vectors.
+    """Three orthonormal eigenvectors of ``K = CᵀC``, by decreasing eigenvalue, to start the one-sided Jacobi.
 
     ``K`` holds symmetric 3×3 entries ``K[i][j]`` of ``(n,)`` arrays, positive semi-definite and of order 1
     (``C`` is scaled to a largest entry of 1). One eigenvector ``v`` comes in closed form: the extreme
@@ -282,8 +282,26 @@ def _eigen_start(K):
     t = apq2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
     cs = 1.0 / np.sqrt(t * t + 1.0)
     sn = t * cs
-    return [[cs * x - sn * y for x, y in zip(w1, w2, strict=True)],
-            [sn * x + cs * y for x, y in zip(w1, w2, strict=True)], v]
+    tapq = t * apq
+    vec = [[cs * x - sn * y for x, y in zip(w1, w2, strict=True)],
+           [sn * x + cs * y for x, y in zip(w1, w2, strict=True)], v]
+    _sort_decreasing([app - tapq, aqq + tapq, lam], vec)    # by their Rayleigh quotients
+    return vec
+
+
+def _sort_decreasing(keys, *columns):
+    """Sort ``keys`` (three ``(n,)`` arrays) and the 3-vectors of each list in ``columns`` by decreasing key, per lane.
+
+    Bubble passes of adjacent swaps, in place (stable: equal keys keep their order); a pass that swaps no lane
+    costs one comparison.
+    """
+    for p, q in ((0, 1), (1, 2), (0, 1)):
+        swap = keys[p] < keys[q]
+        if swap.any():
+            for M in columns:
+                M[p], M[q] = ([np.where(swap, y, x) for x, y in zip(M[p], M[q], strict=True)],
+                              [np.where(swap, x, y) for x, y in zip(M[p], M[q], strict=True)])
+            keys[p], keys[q] = np.where(swap, keys[q], keys[p]), np.where(swap, keys[p], keys[q])
 
 
 def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
@@ -346,19 +364,16 @@ def _proper_rotation_entries(c):
             break
     else:
         lam = [_dot(b, b) for b in B]
-    # sort the eigenpairs by decreasing eigenvalue: bubble passes of adjacent swaps (stable: equal ones keep
-    # their order)
-    for p, q in ((0, 1), (1, 2), (0, 1)):
-        swap = lam[p] < lam[q]
-        if swap.any():
-            for M in (vec, B):
-                M[p], M[q] = ([np.where(swap, y, x) for x, y in zip(M[p], M[q], strict=True)],
-                              [np.where(swap, x, y) for x, y in zip(M[p], M[q], strict=True)])
-            lam[p], lam[q] = np.where(swap, lam[q], lam[p]), np.where(swap, lam[p], lam[q])
+    _sort_decreasing(lam, vec, B)       # the start's order, unless a rotation swapped two columns somewhere
     (v1, v2, v3), (b1, b2, b3) = vec, B
     u1 = _normalise(b1, lambda: [np.ones(c.shape[-1]), np.zeros(c.shape[-1]), np.zeros(c.shape[-1])])
     u1b2 = _dot(u1, b2)
-    u2 = _normalise([b2[i] - u1b2 * u1[i] for i in range(3)], lambda: _any_orthogonal(u1))
+    r2 = [b2[i] - u1b2 * u1[i] for i in range(3)]
+    # b2 no more than round-off of b1 (rank-1 C): the residual's direction is noise, possibly along u1
+    noise = lam[1] <= 64 * eps * eps * lam[0]
+    if noise.any():
+        r2 = [np.where(noise, a, x) for a, x in zip(_any_orthogonal(u1), r2, strict=True)]
+    u2 = _normalise(r2, lambda: _any_orthogonal(u1))
     u3 = _cross(u1, u2)
     proper = np.sign(_dot(v1, _cross(v2, v3)))             # det V = ±1: use -v3 where V is a reflection
     proper[proper == 0] = 1.0
@@ -371,8 +386,9 @@ def _proper_rotation_entries(c):
 
 
 CHUNK = 4096
-"""Most trajectories per pass of the fit: a pass's arrays then stay in cache (10,000 x 8 Sim(3) in three
-passes: 15-16 ms, against 19-21 ms in one; far smaller passes pay numpy's per-call cost more often)."""
+"""Most trajectories per pass of the fit: a pass's arrays then stay in cache (10,000 x 8 Sim(3) back to back:
+medians of 10.7-13.2 ms in three passes, against 12.7-17.3 ms in one; passes of 2,048 or 5,000 are no faster,
+far smaller ones pay numpy's per-call cost more often)."""
 
 
 def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
@@ -392,16 +408,18 @@ def _fit(src, dst, alignment: Alignment, weights) -> UmeyamaResult:
             ps, pR, pt, pflags = _fit_columns(src[part], dst[part], *columns, check_finite=w is None)
         except _NotFinite:
             _check_finite(src[part], dst[part], batch=batch, offset=lo)
-            ps, pR, pt, pflags = _fit_columns(src[part], dst[part], *columns, check_finite=False)  # beyond 1e154
+            # all finite: values beyond 1e154, whose squares overflow
+            ps, pR, pt, pflags = _fit_columns(src[part], dst[part], *columns, check_finite=False)
         s[part], R[part], t[part], flags[part] = ps, np.moveaxis(pR, -1, 0), pt.T, pflags
     return UmeyamaResult(s.reshape(batch), R.reshape(*batch, D, D), t.reshape(*batch, D), flags.reshape(batch))
 
 
 def _fit_columns(src, dst, w, used, all_used, alignment, check_finite):
-    """The fit for component-major points ``x, y (D, T, n)`` (centred in place), weights and used mask ``(T, n)``.
+    """The fit for a pass of points ``src, dst (n, T, D)``, with weights and used mask ``(T, n)``.
 
-    With ``check_finite`` it raises :class:`_NotFinite` where the largest norm of a used point is not finite
-    (NaN and infinity propagate into it: no extra pass over the points).
+    The points are copied to component-major ``(D, T, n)`` arrays and centred in place. With ``check_finite``
+    it raises :class:`_NotFinite` where the largest norm of a used point is not finite (NaN and infinity
+    propagate into it: no extra pass over the points).
 
     Returns ``s (n,)``, ``R (D, D, n)``, ``t (D, n)`` and the flags ``(n,)``.
     """

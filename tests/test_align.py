@@ -244,9 +244,14 @@ def test_collinear_3d_rotation_is_a_maximiser():
     from vatools.dpvo_bridge.align import proper_rotation_3d
 
     rng = np.random.default_rng(12)
-    C = rng.normal(size=(200, 3, 1)) @ rng.normal(size=(200, 1, 3))
+    # real and small-integer factors: the second column of C V is round-off, whose direction may lie along u1
+    # (U then had two equal columns and det R = 0 in about 3 % of these matrices)
+    C = np.concatenate([rng.normal(size=(2000, 3, 1)) @ rng.normal(size=(2000, 1, 3)),
+                        rng.integers(-3, 4, (2000, 3, 1)).astype(float) @ rng.integers(-3, 4, (2000, 1, 3))])
     R, trace = proper_rotation_3d(C)
     _, trace0 = _svd_recipe(C)
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert np.allclose(np.swapaxes(R, -1, -2) @ R, np.eye(3), atol=1e-12)
     assert np.allclose(trace, trace0, rtol=1e-12)
     assert np.allclose(np.einsum("nij,nij->n", R, C), trace0, rtol=1e-12)   # tr(Rᵀ C) reaches the maximum
     R0, _ = proper_rotation_3d(np.zeros((1, 3, 3)))
