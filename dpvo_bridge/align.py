@@ -235,8 +235,8 @@ def _eigen_start(K):
     farther from the middle eigenvalue chosen, and ``v`` the largest cross product of two rows of ``K − λI``
     (error ~ε / relative gap). A branch-free orthonormal completion of ``v`` (Duff et al., JCGT 6(1), 2017),
     turned by one Jacobi rotation that diagonalises its 2×2 block of ``K``, gives the other two. That is as
-    accurate as ``K``'s eigenvectors get (three sweeps of two-sided Jacobi give the same) with about 80 % of
-    the operations; where eigenvalues cluster, the one-sided Jacobi sweeps once more.
+    accurate as ``K``'s eigenvectors get (three sweeps of two-sided Jacobi give the same, unsorted, in about
+    1.2× the time); where eigenvalues cluster, the one-sided Jacobi sweeps once more.
     """
     k00, k11, k22, k01, k02, k12 = K[0][0], K[1][1], K[2][2], K[0][1], K[0][2], K[1][2]
     q = (k00 + k11 + k22) / 3.0
@@ -253,7 +253,8 @@ def _eigen_start(K):
     lam1 = q + (p + p) * cos
     lam3 = q - p * (cos + np.sqrt(3.0) * sin)
     lam2 = 3.0 * q - lam1 - lam3
-    lam = np.where(lam1 - lam2 >= lam2 - lam3, lam1, lam3)
+    top = lam1 - lam2 >= lam2 - lam3              # v belongs to the largest eigenvalue, else to the smallest
+    lam = np.where(top, lam1, lam3)
     r0 = [k00 - lam, k01, k02]
     r1 = [k01, k11 - lam, k12]
     r2 = [k02, k12, k22 - lam]
@@ -265,7 +266,7 @@ def _eigen_start(K):
         best = [np.where(better, x, y) for x, y in zip(cand, best, strict=True)]
         best_n = np.where(better, cn, best_n)
     zero = np.zeros(q.shape)
-    v = _normalise(best, lambda: [zero, zero, zero + 1.0])
+    v = _normalise(best, lambda: [zero + 1.0, zero, zero])       # K = qI: any v; e_x gives R = I for C = 0
     sign = np.copysign(1.0, v[2])
     a = -1.0 / (sign + v[2])
     b = v[0] * v[1] * a
@@ -278,15 +279,20 @@ def _eigen_start(K):
            k02 * w2[0] + k12 * w2[1] + k22 * w2[2]]
     app, aqq, apq = _dot(w1, Kw1), _dot(w2, Kw2), _dot(w1, Kw2)
     d = aqq - app
+    sign = np.copysign(1.0, d)
     apq2 = apq + apq
-    t = apq2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
+    t = apq2 * sign / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
     cs = 1.0 / np.sqrt(t * t + 1.0)
     sn = t * cs
-    tapq = t * apq
-    vec = [[cs * x - sn * y for x, y in zip(w1, w2, strict=True)],
-           [sn * x + cs * y for x, y in zip(w1, w2, strict=True)], v]
-    _sort_decreasing([app - tapq, aqq + tapq, lam], vec)    # by their Rayleigh quotients
-    return vec
+    # the rotation keeps the block's diagonal order: (c w1 − s w2, s w1 + c w2) has the larger quotient second
+    # where sign > 0; taken in decreasing order (the smaller one's sign flipped where sign < 0)
+    q_first = sign > 0
+    a, b = np.where(q_first, sn, cs), np.where(q_first, cs, -sn)
+    big = [a * x + b * y for x, y in zip(w1, w2, strict=True)]
+    small = [b * x - a * y for x, y in zip(w1, w2, strict=True)]
+    return [[np.where(top, x, y) for x, y in zip(v, big, strict=True)],
+            [np.where(top, x, y) for x, y in zip(big, small, strict=True)],
+            [np.where(top, x, y) for x, y in zip(small, v, strict=True)]]
 
 
 def _sort_decreasing(keys, *columns):
