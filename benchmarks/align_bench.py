@@ -7,7 +7,7 @@ needs only numpy); otherwise its column is skipped with the reason. Interleaved 
 of ``--repeats`` with min-max and CPU time, for Sim(2) and Sim(3) on random point sets and on road-like
 trajectories (near-planar, near-straight: the degenerate end of the 3-D rotation), with the largest
 disagreement in s, R and t. Each timed call follows ``--pause`` idle seconds; on this project's machine a
-10 ms call runs about 30 % slower after an idle gap than back to back (``--pause 0``), evo's 0.6 s hardly.
+10 ms call can run up to 30 % slower after an idle gap than back to back (``--pause 0``), evo's 0.6 s hardly.
 """
 
 import argparse
