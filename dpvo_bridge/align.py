@@ -330,7 +330,7 @@ def _proper_rotation_entries(c):
     """:func:`proper_rotation_3d` for ``(3, 3, n)`` contiguous entries: ``R (3, 3, n)`` and the trace ``(n,)``."""
     # the rotation does not depend on C's scale: scaled to a largest entry of 1, no product over- or underflows
     scale = np.abs(c).max((0, 1))
-    c = c * (1.0 / np.where(scale > 0, scale, 1.0))
+    c = c / np.where(scale > 0, scale, 1.0)         # a division: 1 / scale overflows for subnormal scales
     K = [[None] * 3 for _ in range(3)]
     for i in range(3):
         for j in range(i, 3):

@@ -259,9 +259,9 @@ def test_collinear_3d_rotation_is_a_maximiser():
 
 
 def test_3d_rotation_at_extreme_scales_and_on_special_matrices():
-    # C between 1e-150 and 1e150 (K = CᵀC between 1e-300 and 1e300: the eigenvector start works on K scaled
-    # by its trace), diagonal and permuted matrices with repeated, zero and negative entries, small integer
-    # matrices (exact ties): every rotation is proper and reaches the maximum tr(D S) of the SVD recipe
+    # C between 1e-150 and 1e150, and subnormal (K = CᵀC would under- or overflow: C is scaled to order 1 first),
+    # diagonal and permuted matrices with repeated, zero and negative entries, small integer matrices (exact
+    # ties): every rotation is proper and reaches the maximum tr(D S) of the SVD recipe
     import itertools
 
     from vatools.dpvo_bridge.align import proper_rotation_3d
@@ -271,7 +271,8 @@ def test_3d_rotation_at_extreme_scales_and_on_special_matrices():
     special = [m for d in itertools.product([0.0, 1.0, 2.0, -1.0, 1e-8, 1e8], repeat=3)
                for m in (np.diag(d), cycle @ np.diag(d), np.diag(d) @ cycle.T)]
     C = np.concatenate([np.stack(special), rng.integers(-2, 3, size=(2000, 3, 3)).astype(float),
-                        rng.normal(size=(300, 3, 3)) * 1e-150, rng.normal(size=(300, 3, 3)) * 1e150])
+                        rng.normal(size=(300, 3, 3)) * 1e-150, rng.normal(size=(300, 3, 3)) * 1e150,
+                        rng.normal(size=(100, 3, 3)) * 1e-310])          # subnormal: 1 / scale overflows
     R, trace = proper_rotation_3d(C)
     _, trace0 = _svd_recipe(C)
     scale = np.maximum(np.linalg.svd(C, compute_uv=False)[:, 0], np.finfo(float).tiny)
