@@ -267,11 +267,11 @@ def _eigen_start(K):
         best_n = np.where(better, cn, best_n)
     zero = np.zeros(q.shape)
     v = _normalise(best, lambda: [zero + 1.0, zero, zero])       # K = qI: any v; e_x gives R = I for C = 0
-    sign = np.copysign(1.0, v[2])
-    a = -1.0 / (sign + v[2])
-    b = v[0] * v[1] * a
-    w1 = [1.0 + sign * v[0] * v[0] * a, sign * b, -sign * v[0]]
-    w2 = [b, sign + v[1] * v[1] * a, -v[1]]
+    sz = np.copysign(1.0, v[2])
+    h = -1.0 / (sz + v[2])
+    g = v[0] * v[1] * h
+    w1 = [1.0 + sz * v[0] * v[0] * h, sz * g, -sz * v[0]]
+    w2 = [g, sz + v[1] * v[1] * h, -v[1]]
     # one Jacobi rotation diagonalises K's 2×2 block on the completion (the angle as in the one-sided sweeps)
     Kw1 = [k00 * w1[0] + k01 * w1[1] + k02 * w1[2], k01 * w1[0] + k11 * w1[1] + k12 * w1[2],
            k02 * w1[0] + k12 * w1[1] + k22 * w1[2]]
@@ -279,17 +279,17 @@ def _eigen_start(K):
            k02 * w2[0] + k12 * w2[1] + k22 * w2[2]]
     app, aqq, apq = _dot(w1, Kw1), _dot(w2, Kw2), _dot(w1, Kw2)
     d = aqq - app
-    sign = np.copysign(1.0, d)
+    sd = np.copysign(1.0, d)
     apq2 = apq + apq
-    t = apq2 * sign / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
+    t = apq2 * sd / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
     cs = 1.0 / np.sqrt(t * t + 1.0)
     sn = t * cs
     # the rotation keeps the block's diagonal order: (c w1 − s w2, s w1 + c w2) has the larger quotient second
-    # where sign > 0; taken in decreasing order (the smaller one's sign flipped where sign < 0)
-    q_first = sign > 0
-    a, b = np.where(q_first, sn, cs), np.where(q_first, cs, -sn)
-    big = [a * x + b * y for x, y in zip(w1, w2, strict=True)]
-    small = [b * x - a * y for x, y in zip(w1, w2, strict=True)]
+    # where sd > 0; taken in decreasing order (the smaller one's sign flipped where sd < 0)
+    second_larger = sd > 0
+    f1, f2 = np.where(second_larger, sn, cs), np.where(second_larger, cs, -sn)
+    big = [f1 * x + f2 * y for x, y in zip(w1, w2, strict=True)]
+    small = [f2 * x - f1 * y for x, y in zip(w1, w2, strict=True)]
     return [[np.where(top, x, y) for x, y in zip(v, big, strict=True)],
             [np.where(top, x, y) for x, y in zip(big, small, strict=True)],
             [np.where(top, x, y) for x, y in zip(small, v, strict=True)]]
