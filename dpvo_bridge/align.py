@@ -226,6 +226,20 @@ def _any_orthogonal(u):
     return _normalise([ei - ue * ui for ei, ui in zip(e, u, strict=True)], lambda: e)
 
 
+def _jacobi_rotation(app, aqq, apq):
+    """``cos, sin, tan`` of the Jacobi rotation for a symmetric 2×2 block ``[[app, apq], [apq, aqq]]``.
+
+    ``t = 2 apq sign(d) / (|d| + √(d² + 4 apq²))`` with ``d = aqq − app`` (the smaller angle, which cannot
+    overflow or divide by 0): ``(c x − s y, s x + c y)`` diagonalise the block, to ``app − t apq`` and
+    ``aqq + t apq``. For two columns (norms² α, β, dot product γ) the same rotation makes them orthogonal.
+    """
+    d = aqq - app
+    apq2 = apq + apq
+    t = apq2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
+    cs = 1.0 / np.sqrt(t * t + 1.0)
+    return cs, t * cs, t
+
+
 def _eigen_start(K):
     """Three orthonormal eigenvectors of ``K = CᵀC``, by decreasing eigenvalue, to start the one-sided Jacobi.
 
@@ -272,21 +286,16 @@ def _eigen_start(K):
     g = v[0] * v[1] * h
     w1 = [1.0 + sz * v[0] * v[0] * h, sz * g, -sz * v[0]]
     w2 = [g, sz + v[1] * v[1] * h, -v[1]]
-    # one Jacobi rotation diagonalises K's 2×2 block on the completion (the angle as in the one-sided sweeps)
+    # one Jacobi rotation diagonalises K's 2×2 block on the completion
     Kw1 = [k00 * w1[0] + k01 * w1[1] + k02 * w1[2], k01 * w1[0] + k11 * w1[1] + k12 * w1[2],
            k02 * w1[0] + k12 * w1[1] + k22 * w1[2]]
     Kw2 = [k00 * w2[0] + k01 * w2[1] + k02 * w2[2], k01 * w2[0] + k11 * w2[1] + k12 * w2[2],
            k02 * w2[0] + k12 * w2[1] + k22 * w2[2]]
     app, aqq, apq = _dot(w1, Kw1), _dot(w2, Kw2), _dot(w1, Kw2)
-    d = aqq - app
-    sd = np.copysign(1.0, d)
-    apq2 = apq + apq
-    t = apq2 * sd / (np.abs(d) + np.sqrt(d * d + apq2 * apq2) + np.finfo(np.float64).tiny)
-    cs = 1.0 / np.sqrt(t * t + 1.0)
-    sn = t * cs
+    cs, sn, _ = _jacobi_rotation(app, aqq, apq)
     # the rotation keeps the block's diagonal order: (c w1 − s w2, s w1 + c w2) has the larger quotient second
-    # where sd > 0; taken in decreasing order (the smaller one's sign flipped where sd < 0)
-    second_larger = sd > 0
+    # where aqq − app is positive (or +0); taken in decreasing order (the smaller one's sign flipped otherwise)
+    second_larger = ~np.signbit(aqq - app)
     f1, f2 = np.where(second_larger, sn, cs), np.where(second_larger, cs, -sn)
     big = [f1 * x + f2 * y for x, y in zip(w1, w2, strict=True)]
     small = [f2 * x - f1 * y for x, y in zip(w1, w2, strict=True)]
@@ -341,7 +350,7 @@ def _proper_rotation_entries(c):
     # of K one sweep usually suffices; sweeps go on until every pair was orthogonal to 8ε (the round-off of the
     # dot product itself) before its rotation.
     B = [[c[r, 0] * v[0] + c[r, 1] * v[1] + c[r, 2] * v[2] for r in range(3)] for v in vec]
-    tiny, eps = np.finfo(np.float64).tiny, np.finfo(np.float64).eps
+    eps = np.finfo(np.float64).eps
     for _ in range(6):
         orthogonal = True
         lam = [_dot(b, b) for b in B]      # the column norms, kept up to date through the sweep's rotations
@@ -355,11 +364,7 @@ def _proper_rotation_entries(c):
             orthogonal &= pair_orthogonal
             if pair_orthogonal:     # the rotation would move round-off only
                 continue
-            d = beta - alpha
-            g2 = gamma + gamma
-            t = g2 * np.copysign(1.0, d) / (np.abs(d) + np.sqrt(d * d + g2 * g2) + tiny)
-            cs = 1.0 / np.sqrt(t * t + 1.0)
-            sn = t * cs
+            cs, sn, t = _jacobi_rotation(alpha, beta, gamma)
             for M in (B, vec):
                 mp, mq = M[p], M[q]
                 M[p] = [cs * x - sn * y for x, y in zip(mp, mq, strict=True)]
