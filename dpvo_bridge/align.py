@@ -8,10 +8,10 @@ proper rotation (det R = +1: a mirrored estimate is never forgiven by a reflecti
 - D = 2: closed form. Centre both sets, ``a = Σ w x̃·ỹ``, ``b = Σ w x̃ × ỹ``; ``θ = atan2(b, a)``,
   ``s = hypot(a, b) / Σ w ‖x̃‖²``, ``t = ȳ − s R x̄``.
 - D = 3: SVD of the weighted cross-covariance ``C = Σ w ỹ x̃ᵀ = U D Vᵀ``, ``R = U S Vᵀ`` with
-  ``S = diag(1, 1, sign(det U det V))``, ``s = tr(D S) / Σ w ‖x̃‖²``. The SVD is computed for the whole
-  batch at once without LAPACK's per-matrix calls (:func:`proper_rotation_3d`): eigenvectors of ``CᵀC``
-  (one in closed form), refined by one-sided Jacobi on ``C V``, give V, Gram-Schmidt on ``C V`` gives a
-  proper U, and the sign of the smallest singular value carries S.
+  ``S = diag(1, 1, sign(det U det V))``, ``s = tr(D S) / Σ w ‖x̃‖²``. R is computed for the whole batch at
+  once without LAPACK's per-matrix calls (:func:`proper_rotation_3d`): in closed form from C, ``cof C`` and
+  ``C CᵀC`` with one Newton step, and where C is nearly degenerate (collinear points, near-reflections) by
+  one-sided Jacobi on ``C V`` from eigenvectors of ``CᵀC``.
 
 Degenerate inputs have a defined outcome, reported in ``flags`` (an :class:`AlignFlag` bit set per batch
 element) instead of an exception; tolerances are relative to the data's own magnitude:
@@ -240,6 +240,27 @@ def _jacobi_rotation(app, aqq, apq):
     return cs, t * cs, t
 
 
+def _extreme_eigenvalues(K):
+    """``(tr K / 3, λ1, λ3)``: the mean, largest and smallest eigenvalue of symmetric 3×3 entries ``K[i][j]``.
+
+    The trigonometric solution of the characteristic cubic. The isolated eigenvalue (the one farther from the
+    middle one) has absolute error ~ε‖K‖; one of a close pair loses up to half the digits (``arccos`` near ±1).
+    """
+    k00, k11, k22, k01, k02, k12 = K[0][0], K[1][1], K[2][2], K[0][1], K[0][2], K[1][2]
+    q = (k00 + k11 + k22) / 3.0
+    a, b, c = k00 - q, k11 - q, k22 - q
+    off = k01 * k01 + k02 * k02 + k12 * k12
+    p = np.sqrt((a * a + b * b + c * c + 2.0 * off) / 6.0)
+    det = a * (b * c - k12 * k12) - k01 * (k01 * c - k12 * k02) + k02 * (k01 * k12 - b * k02)
+    p3 = p * p * p
+    r = np.clip(0.5 * det / np.where(p3 > 0, p3, 1.0), -1.0, 1.0)      # p = 0: K = qI
+    # λ1, λ3 = q + 2p cos(φ), q + 2p cos(φ + 2π/3) with φ = arccos(r) / 3 in [0, π/3]; the second from the
+    # first by the angle sum, one cosine (numpy's is slow) and a square root
+    cos = np.cos(np.arccos(r) / 3.0)
+    sin = np.sqrt((1.0 - cos) * (1.0 + cos))
+    return q, q + (p + p) * cos, q - p * (cos + np.sqrt(3.0) * sin)
+
+
 def _eigen_start(K):
     """Three orthonormal eigenvectors of ``K = CᵀC``, by decreasing eigenvalue, to start the one-sided Jacobi.
 
@@ -253,19 +274,7 @@ def _eigen_start(K):
     1.2× the time); where eigenvalues cluster, the one-sided Jacobi sweeps once more.
     """
     k00, k11, k22, k01, k02, k12 = K[0][0], K[1][1], K[2][2], K[0][1], K[0][2], K[1][2]
-    q = (k00 + k11 + k22) / 3.0
-    a, b, c = k00 - q, k11 - q, k22 - q
-    off = k01 * k01 + k02 * k02 + k12 * k12
-    p = np.sqrt((a * a + b * b + c * c + 2.0 * off) / 6.0)
-    det = a * (b * c - k12 * k12) - k01 * (k01 * c - k12 * k02) + k02 * (k01 * k12 - b * k02)
-    p3 = p * p * p
-    r = np.clip(0.5 * det / np.where(p3 > 0, p3, 1.0), -1.0, 1.0)      # p = 0: K = qI, any vector will do
-    # λ1, λ3 = q + 2p cos(φ), q + 2p cos(φ + 2π/3) with φ = arccos(r) / 3 in [0, π/3]; the second from the
-    # first by the angle sum, one cosine (numpy's is slow) and a square root
-    cos = np.cos(np.arccos(r) / 3.0)
-    sin = np.sqrt((1.0 - cos) * (1.0 + cos))
-    lam1 = q + (p + p) * cos
-    lam3 = q - p * (cos + np.sqrt(3.0) * sin)
+    q, lam1, lam3 = _extreme_eigenvalues(K)
     lam2 = 3.0 * q - lam1 - lam3
     top = lam1 - lam2 >= lam2 - lam3              # v belongs to the largest eigenvalue, else to the smallest
     lam = np.where(top, lam1, lam3)
@@ -322,12 +331,12 @@ def _sort_decreasing(keys, *columns):
 def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` over SO(3) and that maximum, for ``(..., 3, 3)`` matrices.
 
-    Equal to Umeyama's ``R = U S Vᵀ`` and ``tr(D S)`` for ``C = U D Vᵀ`` (to ~1e-13 on random matrices; where
-    singular values coincide — collinear points — any maximiser is as good, and this may pick another one
-    than LAPACK). V holds the eigenvectors of ``CᵀC`` sorted by eigenvalue; ``B = C V`` has orthogonal columns
-    ``d_i u_i`` (made orthogonal to ε by one-sided Jacobi); U comes from Gram-Schmidt on the two largest and
-    ``u3 = u1 × u2``, so U is proper and ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns (rank-deficient
-    C) get any orthogonal completion. Any finite scale of C works: it is scaled to a largest entry of 1 first.
+    Equal to Umeyama's ``R = U S Vᵀ`` and ``tr(D S)`` for ``C = U D Vᵀ``: within 7e-14 of a 40-digit SVD on the
+    benchmark's random and road-like matrices (LAPACK: 8e-14), and to ε of it on matrices with graded rows or
+    columns; where singular values coincide — collinear points — any maximiser is as good, and this may pick
+    another one than LAPACK. Matrices with ``σ2 + σ3'`` clear of 0 take the closed form of
+    :func:`_rotation_in_closed_form`; the others (collinear points, ``C`` near a reflection)
+    :func:`_rotation_by_jacobi`. Any finite scale of C works: it is scaled to a largest entry of 1 first.
     """
     C = np.asarray(C, np.float64)
     batch = C.shape[:-2]
@@ -338,8 +347,99 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
 def _proper_rotation_entries(c):
     """:func:`proper_rotation_3d` for ``(3, 3, n)`` contiguous entries: ``R (3, 3, n)`` and the trace ``(n,)``."""
     # the rotation does not depend on C's scale: scaled to a largest entry of 1, no product over- or underflows
-    scale = np.abs(c).max((0, 1))
+    scale = np.abs(c.reshape(9, -1)).max(0)
     c = c / np.where(scale > 0, scale, 1.0)         # a division: 1 / scale overflows for subnormal scales
+    R, trace, regular = _rotation_in_closed_form(c)
+    if not regular.all():
+        rest = ~regular
+        R[..., rest], trace[rest] = _rotation_by_jacobi(np.ascontiguousarray(c[..., rest]))
+    return R, trace * scale
+
+
+CLOSED_FORM_GAP = 1e-6
+"""The closed form serves a matrix where ``(σ1 + σ2)(σ1 + σ3')(σ2 + σ3') > 1e-6 ‖C‖³`` (all but nearly
+collinear points and near-reflections); there its start is within ~1e-10 of the maximiser and one Newton step
+reaches it."""
+
+
+def _rotation_in_closed_form(c):
+    """``R (3, 3, n)``, ``tr(Rᵀ C) (n,)`` and where they hold ``(n,)``, for entries ``c (3, 3, n)`` of order 1.
+
+    With proper ``U, V`` and signed singular values ``C = U diag(σ1, σ2, σ3') Vᵀ`` (``σ3' = sign(det C) σ3``)
+    the maximiser is ``R = U Vᵀ`` and the maximum ``λ = σ1 + σ2 + σ3'``. Every signed singular value σ is a
+    root of ``(x − σ1)(x − σ2)(x − σ3')(x + λ) = x⁴ − (λ² − e) x² + δ x − λ d``, with ``d = det C``,
+    ``e = σ1σ2 + σ1σ3' + σ2σ3' = (λ² − ‖C‖²) / 2`` and ``δ = λe − d = (σ1 + σ2)(σ1 + σ3')(σ2 + σ3')``; so
+    ``(λ² − e) σ + λ d / σ − σ³ = δ``, and as ``cof C = U diag(d / σ) Vᵀ`` and ``C CᵀC = U diag(σ³) Vᵀ``,
+
+        ``δ R = (λ² − e) C + λ cof C − C CᵀC``.
+
+    λ comes from invariants that keep their digits: ``‖C‖²``, ``d``, ``‖cof C‖² = Σ σi² σj²`` and the isolated
+    eigenvalue of ``CᵀC`` (:func:`_extreme_eigenvalues`). Two rows of that sum, Gram-Schmidt and their cross
+    product give a rotation ``R0`` within ~ε / (δ / ‖C‖³) of the maximiser; one Newton step on SO(3),
+    ``R = R0 (I + [ω]×)`` with ``M = R0ᵀ C``, gradient ``w = (M21 − M12, M02 − M20, M10 − M01)`` and Hessian
+    ``H = tr(M) I − (M + Mᵀ) / 2`` (eigenvalues ``σi + σj`` at the maximum), ``ω = H⁻¹ w``, brings it to the
+    accuracy of ``C``'s own terms. The mask is False where ``δ ≤ 1e-6 ‖C‖³`` (:data:`CLOSED_FORM_GAP`), H is
+    not positive definite, or ``‖ω‖² > ε`` (R would then be orthogonal to less than ε).
+    """
+    # the Newton step resolves small singular values to the accuracy of C's columns (M = R0ᵀ C combines rows):
+    # a matrix whose smallest row is smaller than its smallest column is solved transposed, R(Cᵀ) = R(C)ᵀ
+    flip = np.einsum("ijn,ijn->in", c, c).min(0) < np.einsum("ijn,ijn->jn", c, c).min(0)
+    c = np.where(flip, c.transpose(1, 0, 2), c)
+    with np.errstate(invalid="ignore", divide="ignore"):     # C = 0 and rank-deficient lanes: masked out
+        K = np.einsum("kin,kjn->ijn", c, c)
+        t = K[0, 0] + K[1, 1] + K[2, 2]
+        q, mu1, mu3 = _extreme_eigenvalues(K)
+        rows = [[c[i, 0], c[i, 1], c[i, 2]] for i in range(3)]
+        cof = np.array([_cross(rows[1], rows[2]), _cross(rows[2], rows[0]), _cross(rows[0], rows[1])])
+        d = _dot(rows[0], cof[0])
+        e2 = np.einsum("ijn,ijn->n", cof, cof)
+        # μ1 isolated: σ1 = √μ1, σ2² + σ3² = (e2 − d² / μ1) / μ1 and (σ2 + σ3')² = σ2² + σ3² + 2d / σ1
+        s1 = np.sqrt(mu1)
+        lam_first = s1 + np.sqrt(np.maximum((e2 - d * d / mu1) / mu1 + 2.0 * d / s1, 0.0))
+        # μ3 isolated: μ1 + μ2 = ‖C‖² − μ3, σ1σ2 = √(e2 − μ3 (μ1 + μ2)), σ3' = d / (σ1σ2)
+        pair = t - mu3
+        s12 = np.sqrt(np.maximum(e2 - mu3 * pair, 0.0))
+        lam_last = np.sqrt(pair + s12 + s12) + d / s12
+        lam = np.where(mu1 + mu3 >= q + q, lam_first, lam_last)       # μ1 − μ2 ≥ μ2 − μ3: μ1 is the isolated one
+        lam2 = lam * lam
+        delta = 0.5 * lam * (lam2 - t) - d
+        regular = delta > CLOSED_FORM_GAP * t * np.sqrt(t)
+        lam2_e = 0.5 * (lam2 + t)                                         # λ² − e
+        # rows 0 and 1 of δ R (δ > 0: normalising drops it), made orthonormal; row 2 their cross product
+        g0, g1 = ([lam2_e * r[j] + lam * f[j] - (r[0] * K[0, j] + r[1] * K[1, j] + r[2] * K[2, j]) for j in range(3)]
+                  for r, f in ((rows[0], cof[0]), (rows[1], cof[1])))
+        g0 = [x * (1.0 / np.sqrt(_dot(g0, g0))) for x in g0]
+        g01 = _dot(g0, g1)
+        g1 = [y - g01 * x for x, y in zip(g0, g1, strict=True)]
+        g1 = [x * (1.0 / np.sqrt(_dot(g1, g1))) for x in g1]
+        R0 = np.array([g0, g1, _cross(g0, g1)])
+        M = np.einsum("kin,kjn->ijn", R0, c)
+        w = (M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
+        trM = M[0, 0] + M[1, 1] + M[2, 2]
+        h00, h11, h22 = trM - M[0, 0], trM - M[1, 1], trM - M[2, 2]
+        h01, h02, h12 = -0.5 * (M[0, 1] + M[1, 0]), -0.5 * (M[0, 2] + M[2, 0]), -0.5 * (M[1, 2] + M[2, 1])
+        adj = [[h11 * h22 - h12 * h12, h02 * h12 - h01 * h22, h01 * h12 - h02 * h11]]
+        adj += [[adj[0][1], h00 * h22 - h02 * h02, h01 * h02 - h00 * h12]]
+        adj += [[adj[0][2], adj[1][2], h00 * h11 - h01 * h01]]
+        det = h00 * adj[0][0] + h01 * adj[0][1] + h02 * adj[0][2]
+        omega = [_dot(a, w) / det for a in adj]
+        regular &= (h00 > 0) & (adj[2][2] > 0) & (det > 0) & (_dot(omega, omega) <= np.finfo(np.float64).eps)
+        # R0 (I + [ω]×): column j gains ω × e_j in R0's frame; orthogonal to |ω|² ≤ ε
+        R = np.empty_like(R0)
+        R[:, 0] = R0[:, 0] + omega[2] * R0[:, 1] - omega[1] * R0[:, 2]
+        R[:, 1] = R0[:, 1] + omega[0] * R0[:, 2] - omega[2] * R0[:, 0]
+        R[:, 2] = R0[:, 2] + omega[1] * R0[:, 0] - omega[0] * R0[:, 1]
+        return np.where(flip, R.transpose(1, 0, 2), R), trM + _dot(omega, w), regular
+
+
+def _rotation_by_jacobi(c):
+    """:func:`proper_rotation_3d` for any ``(3, 3, n)`` entries of order 1, the closed form's degenerate lanes included.
+
+    V holds the eigenvectors of ``CᵀC`` sorted by eigenvalue (:func:`_eigen_start`); ``B = C V`` has orthogonal
+    columns ``d_i u_i`` (made orthogonal to ε by one-sided Jacobi); U comes from Gram-Schmidt on the two largest
+    and ``u3 = u1 × u2``, so U is proper and ``u3 · b3 = ±d3`` carries the sign S. Vanishing columns
+    (rank-deficient C) get any orthogonal completion; C = 0 gives R = I.
+    """
     K = [[None] * 3 for _ in range(3)]
     for i in range(3):
         for j in range(i, 3):
@@ -393,7 +493,7 @@ def _proper_rotation_entries(c):
     for i in range(3):
         for j in range(3):
             R[i, j] = u1[i] * v1[j] + u2[i] * v2[j] + u3p[i] * v3[j]
-    return R, (_dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)) * scale
+    return R, _dot(u1, b1) + _dot(u2, b2) + _dot(u3p, b3)
 
 
 CHUNK = 4096

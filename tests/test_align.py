@@ -239,6 +239,39 @@ def test_batched_3d_rotation_equals_the_svd_recipe(kind):
     assert np.abs(R - R0).max() < (1e-9 if kind != "near_collinear" else 1e-6)
 
 
+def test_closed_form_3d_rotation_serves_regular_matrices_to_reference_accuracy():
+    # the closed form (δ R = (λ² − e) C + λ cof C − C CᵀC, then one Newton step) must take every regular matrix —
+    # a regression there would hand them all to the slower Jacobi path unseen — and leave the degenerate ones
+    import mpmath
+
+    from vatools.dpvo_bridge.align import _rotation_in_closed_form
+
+    rng = np.random.default_rng(14)
+    road = rng.normal(size=(300, 3, 3)) * np.array([1e4, 1.0, 1e-2])[None, :, None]   # σ2 / σ1 ~ 1e-4
+    regular = np.concatenate([rng.normal(size=(1000, 3, 3)), road,
+                              rng.normal(size=(300, 3, 2)) @ rng.normal(size=(300, 2, 3))])   # planar: σ3 = 0
+    Q = np.stack([random_rotation(rng, 3) for _ in range(200)])
+    degenerate = np.concatenate([
+        rng.normal(size=(100, 3, 1)) @ rng.normal(size=(100, 1, 3)),            # collinear: σ2 = σ3 = 0
+        Q[:100] @ np.diag([1.0, 0.5, -0.5]) @ Q[100:],                          # a reflection with σ2 = σ3
+        np.zeros((1, 3, 3))])
+    C = np.concatenate([regular, degenerate])
+    c = np.moveaxis(C, 0, -1) / np.maximum(np.abs(C).max((1, 2)), 1.0)    # of order 1, as the caller scales it
+    R, trace, ok = _rotation_in_closed_form(np.ascontiguousarray(c))
+    assert ok[:len(regular)].all() and not ok[len(regular):].any()
+    R, trace = np.moveaxis(R, -1, 0)[:len(regular)], trace[:len(regular)]
+    R0, trace0 = _svd_recipe(np.moveaxis(c, -1, 0)[:len(regular)])
+    assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() < 1e-14
+    assert np.abs(trace - trace0).max() < 1e-14
+    assert np.abs(R - R0).max() < 1e-11
+    # where LAPACK itself is least accurate (the road-like matrices), within 1e-13 of a 40-digit SVD
+    mpmath.mp.dps = 40
+    for i in np.argsort(-np.abs(R - R0).max((1, 2)))[:10]:
+        U, _, V = mpmath.svd_r(mpmath.matrix(np.moveaxis(c, -1, 0)[i].tolist()))
+        S = mpmath.diag([1, 1, mpmath.sign(mpmath.det(U) * mpmath.det(V))])
+        assert np.abs(R[i] - np.array((U * S * V).tolist(), dtype=float)).max() < 1e-13
+
+
 def test_collinear_3d_rotation_is_a_maximiser():
     # rank 1 (collinear points): the rotation about the line is free; any R reaching tr(D S) = d1 is optimal
     from vatools.dpvo_bridge.align import proper_rotation_3d
