@@ -406,8 +406,7 @@ def _rotation_in_closed_form(c):
         regular = delta > CLOSED_FORM_GAP * t * np.sqrt(t)
         lam2_e = 0.5 * (lam2 + t)                                         # λ² − e
         # rows 0 and 1 of δ R (δ > 0: normalising drops it), made orthonormal; row 2 their cross product
-        g0, g1 = ([lam2_e * r[j] + lam * f[j] - (r[0] * K[0, j] + r[1] * K[1, j] + r[2] * K[2, j]) for j in range(3)]
-                  for r, f in ((rows[0], cof[0]), (rows[1], cof[1])))
+        g0, g1 = lam2_e * c[:2] + lam * cof[:2] - np.einsum("ikn,kjn->ijn", c[:2], K)
         g0 = [x * (1.0 / np.sqrt(_dot(g0, g0))) for x in g0]
         g01 = _dot(g0, g1)
         g1 = [y - g01 * x for x, y in zip(g0, g1, strict=True)]
