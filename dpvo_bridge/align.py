@@ -497,7 +497,7 @@ def _rotation_by_jacobi(c):
 
 CHUNK = 4096
 """Most trajectories per pass of the fit: a pass's arrays then stay in cache (10,000 x 8 Sim(3) back to back:
-medians of 10.7-13.2 ms in three passes, against 12.7-17.3 ms in one; passes of 2,048 or 5,000 are no faster,
+medians of 7.8-9.4 ms in three passes, against 10.8-13.8 ms in one; passes of 2,000 or 5,000 are no faster,
 far smaller ones pay numpy's per-call cost more often)."""
 
 
