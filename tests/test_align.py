@@ -247,7 +247,8 @@ def test_closed_form_3d_rotation_serves_regular_matrices_to_reference_accuracy()
     from vatools.dpvo_bridge.align import _rotation_in_closed_form
 
     rng = np.random.default_rng(14)
-    road = rng.normal(size=(300, 3, 3)) * np.array([1e4, 1.0, 1e-2])[None, :, None]   # σ2 / σ1 ~ 1e-4
+    grades = np.array([1e4, 1.0, 1e-2])       # road-like: σ2 / σ1 ~ 1e-4, graded rows (a flat reference) or columns
+    road = np.concatenate([rng.normal(size=(300, 3, 3)) * grades[:, None], rng.normal(size=(300, 3, 3)) * grades])
     regular = np.concatenate([rng.normal(size=(1000, 3, 3)), road,
                               rng.normal(size=(300, 3, 2)) @ rng.normal(size=(300, 2, 3))])   # planar: σ3 = 0
     Q = np.stack([random_rotation(rng, 3) for _ in range(200)])
@@ -264,9 +265,10 @@ def test_closed_form_3d_rotation_serves_regular_matrices_to_reference_accuracy()
     assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() < 1e-14
     assert np.abs(trace - trace0).max() < 1e-14
     assert np.abs(R - R0).max() < 1e-11
-    # where LAPACK itself is least accurate (the road-like matrices), within 1e-13 of a 40-digit SVD
+    # where the closed form is least accurate, and where LAPACK is, within 1e-13 of a 40-digit SVD (a graded row
+    # or column keeps its digits only if the Newton step runs on the side that does not mix it with the others)
     mpmath.mp.dps = 40
-    for i in np.argsort(-np.abs(R - R0).max((1, 2)))[:10]:
+    for i in np.concatenate([np.argsort(-np.abs(R - R0).max((1, 2)))[:10], 1000 + np.arange(0, 600, 60)]):
         U, _, V = mpmath.svd_r(mpmath.matrix(np.moveaxis(c, -1, 0)[i].tolist()))
         S = mpmath.diag([1, 1, mpmath.sign(mpmath.det(U) * mpmath.det(V))])
         assert np.abs(R[i] - np.array((U * S * V).tolist(), dtype=float)).max() < 1e-13
