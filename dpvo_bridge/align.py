@@ -375,16 +375,10 @@ def _rotation_in_closed_form(c):
 
     λ comes from invariants that keep their digits: ``‖C‖²``, ``d``, ``‖cof C‖² = Σ σi² σj²`` and the isolated
     eigenvalue of ``CᵀC`` (:func:`_extreme_eigenvalues`). Two rows of that sum, Gram-Schmidt and their cross
-    product give a rotation ``R0`` within ~ε / (δ / ‖C‖³) of the maximiser; one Newton step on SO(3),
-    ``R = R0 (I + [ω]×)`` with ``M = R0ᵀ C``, gradient ``w = (M21 − M12, M02 − M20, M10 − M01)`` and Hessian
-    ``H = tr(M) I − (M + Mᵀ) / 2`` (eigenvalues ``σi + σj`` at the maximum), ``ω = H⁻¹ w``, brings it to the
-    accuracy of ``C``'s own terms. The mask is False where ``δ ≤ 1e-6 ‖C‖³`` (:data:`CLOSED_FORM_GAP`), H is
-    not positive definite, or ``‖ω‖² > ε`` (R would then be orthogonal to less than ε).
+    product give a rotation within ~ε / (δ / ‖C‖³) of the maximiser; where that is more than a few ε
+    (:data:`NEWTON_GAP`) one Newton step (:func:`_newton_step`) brings it to the accuracy of ``C``'s own terms.
+    The mask is False where ``δ ≤ 1e-6 ‖C‖³`` (:data:`CLOSED_FORM_GAP`) or the Newton step does not hold.
     """
-    # the Newton step resolves small singular values to the accuracy of C's columns (M = R0ᵀ C combines rows):
-    # a matrix whose smallest row is smaller than its smallest column is solved transposed, R(Cᵀ) = R(C)ᵀ
-    flip = np.einsum("ijn,ijn->in", c, c).min(0) < np.einsum("ijn,ijn->jn", c, c).min(0)
-    c = np.where(flip, c.transpose(1, 0, 2), c)
     with np.errstate(invalid="ignore", divide="ignore"):     # C = 0 and rank-deficient lanes: masked out
         K = np.einsum("kin,kjn->ijn", c, c)
         t = K[0, 0] + K[1, 1] + K[2, 2]
@@ -402,8 +396,8 @@ def _rotation_in_closed_form(c):
         lam_last = np.sqrt(pair + s12 + s12) + d / s12
         lam = np.where(mu1 + mu3 >= q + q, lam_first, lam_last)       # μ1 − μ2 ≥ μ2 − μ3: μ1 is the isolated one
         lam2 = lam * lam
-        delta = 0.5 * lam * (lam2 - t) - d
-        regular = delta > CLOSED_FORM_GAP * t * np.sqrt(t)
+        delta = (0.5 * lam * (lam2 - t) - d) / (t * np.sqrt(t))       # δ / ‖C‖³
+        regular = delta > CLOSED_FORM_GAP
         lam2_e = 0.5 * (lam2 + t)                                         # λ² − e
         # rows 0 and 1 of δ R (δ > 0: normalising drops it), made orthonormal; row 2 their cross product
         g0, g1 = lam2_e * c[:2] + lam * cof[:2] - np.einsum("ikn,kjn->ijn", c[:2], K)
@@ -411,24 +405,55 @@ def _rotation_in_closed_form(c):
         g01 = _dot(g0, g1)
         g1 = [y - g01 * x for x, y in zip(g0, g1, strict=True)]
         g1 = [x * (1.0 / np.sqrt(_dot(g1, g1))) for x in g1]
-        R0 = np.array([g0, g1, _cross(g0, g1)])
-        M = np.einsum("kin,kjn->ijn", R0, c)
-        w = (M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
-        trM = M[0, 0] + M[1, 1] + M[2, 2]
-        h00, h11, h22 = trM - M[0, 0], trM - M[1, 1], trM - M[2, 2]
-        h01, h02, h12 = -0.5 * (M[0, 1] + M[1, 0]), -0.5 * (M[0, 2] + M[2, 0]), -0.5 * (M[1, 2] + M[2, 1])
-        adj = [[h11 * h22 - h12 * h12, h02 * h12 - h01 * h22, h01 * h12 - h02 * h11]]
-        adj += [[adj[0][1], h00 * h22 - h02 * h02, h01 * h02 - h00 * h12]]
-        adj += [[adj[0][2], adj[1][2], h00 * h11 - h01 * h01]]
-        det = h00 * adj[0][0] + h01 * adj[0][1] + h02 * adj[0][2]
+    R = np.array([g0, g1, _cross(g0, g1)])
+    refine = np.flatnonzero(regular & (delta < NEWTON_GAP))
+    if len(refine) > 0.1 * len(delta):      # gathers cost more than the step itself: all lanes take it
+        R, trace, converged = _newton_step(R, c)
+        return R, trace, regular & converged
+    trace = np.einsum("ijn,ijn->n", R, c)
+    if len(refine):
+        R[..., refine], trace[refine], converged = _newton_step(R[..., refine], c[..., refine])
+        regular[refine] &= converged
+    return R, trace, regular
+
+
+NEWTON_GAP = 0.02
+"""Below ``δ / ‖C‖³ = 0.02`` the closed form's round-off (~ε ‖C‖³ / δ, up to 7e-14 measured below it) is
+refined by a Newton step; above it the closed form alone is within ~1e-14 of a 40-digit SVD (measured on
+random, road-like and graded matrices)."""
+
+
+def _newton_step(R0, c):
+    """One Newton step on SO(3) from rotations ``R0`` towards the maximiser of ``tr(Rᵀ C)``, ``(3, 3, n)`` each.
+
+    ``R = R0 (I + [ω]×)`` with ``M = R0ᵀ C``, gradient ``w = (M21 − M12, M02 − M20, M10 − M01)`` and Hessian
+    ``H = tr(M) I − (M + Mᵀ) / 2`` (eigenvalues ``σi + σj`` at the maximum), ``ω = H⁻¹ w``: from within ~1e-8
+    of the maximiser it reaches the accuracy of ``C``'s own terms. Returns R, ``tr(Rᵀ C)`` and where the step
+    holds (H positive definite and ``‖ω‖² ≤ ε``, so that R is orthogonal to ε).
+    """
+    # M = R0ᵀ C combines C's rows and keeps the digits of its columns: a matrix whose smallest row is smaller
+    # than its smallest column takes the step transposed, R(Cᵀ) = R(C)ᵀ, so that graded rows keep theirs
+    flip = np.einsum("ijn,ijn->in", c, c).min(0) < np.einsum("ijn,ijn->jn", c, c).min(0)
+    c = np.where(flip, c.transpose(1, 0, 2), c)
+    R0 = np.where(flip, R0.transpose(1, 0, 2), R0)
+    M = np.einsum("kin,kjn->ijn", R0, c)
+    w = (M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
+    trM = M[0, 0] + M[1, 1] + M[2, 2]
+    h00, h11, h22 = trM - M[0, 0], trM - M[1, 1], trM - M[2, 2]
+    h01, h02, h12 = -0.5 * (M[0, 1] + M[1, 0]), -0.5 * (M[0, 2] + M[2, 0]), -0.5 * (M[1, 2] + M[2, 1])
+    adj = [[h11 * h22 - h12 * h12, h02 * h12 - h01 * h22, h01 * h12 - h02 * h11]]
+    adj += [[adj[0][1], h00 * h22 - h02 * h02, h01 * h02 - h00 * h12]]
+    adj += [[adj[0][2], adj[1][2], h00 * h11 - h01 * h01]]
+    det = h00 * adj[0][0] + h01 * adj[0][1] + h02 * adj[0][2]
+    with np.errstate(invalid="ignore", divide="ignore"):
         omega = [_dot(a, w) / det for a in adj]
-        regular &= (h00 > 0) & (adj[2][2] > 0) & (det > 0) & (_dot(omega, omega) <= np.finfo(np.float64).eps)
-        # R0 (I + [ω]×): column j gains ω × e_j in R0's frame; orthogonal to |ω|² ≤ ε
-        R = np.empty_like(R0)
-        R[:, 0] = R0[:, 0] + omega[2] * R0[:, 1] - omega[1] * R0[:, 2]
-        R[:, 1] = R0[:, 1] + omega[0] * R0[:, 2] - omega[2] * R0[:, 0]
-        R[:, 2] = R0[:, 2] + omega[1] * R0[:, 0] - omega[0] * R0[:, 1]
-        return np.where(flip, R.transpose(1, 0, 2), R), trM + _dot(omega, w), regular
+    converged = (h00 > 0) & (adj[2][2] > 0) & (det > 0) & (_dot(omega, omega) <= np.finfo(np.float64).eps)
+    # R0 (I + [ω]×): column j gains ω × e_j in R0's frame; orthogonal to |ω|² ≤ ε
+    R = np.empty_like(R0)
+    R[:, 0] = R0[:, 0] + omega[2] * R0[:, 1] - omega[1] * R0[:, 2]
+    R[:, 1] = R0[:, 1] + omega[0] * R0[:, 2] - omega[2] * R0[:, 0]
+    R[:, 2] = R0[:, 2] + omega[1] * R0[:, 0] - omega[0] * R0[:, 1]
+    return np.where(flip, R.transpose(1, 0, 2), R), trM + _dot(omega, w), converged
 
 
 def _rotation_by_jacobi(c):

@@ -240,8 +240,9 @@ def test_batched_3d_rotation_equals_the_svd_recipe(kind):
 
 
 def test_closed_form_3d_rotation_serves_regular_matrices_to_reference_accuracy():
-    # the closed form (δ R = (λ² − e) C + λ cof C − C CᵀC, then one Newton step) must take every regular matrix —
-    # a regression there would hand them all to the slower Jacobi path unseen — and leave the degenerate ones
+    # the closed form (δ R = (λ² − e) C + λ cof C − C CᵀC, and a Newton step where δ is small) must take every
+    # regular matrix — a regression there would hand them all to the slower Jacobi path unseen — and leave the
+    # degenerate ones
     import mpmath
 
     from vatools.dpvo_bridge.align import _rotation_in_closed_form
@@ -260,6 +261,10 @@ def test_closed_form_3d_rotation_serves_regular_matrices_to_reference_accuracy()
     c = np.moveaxis(C, 0, -1) / np.maximum(np.abs(C).max((1, 2)), 1.0)    # of order 1, as the caller scales it
     R, trace, ok = _rotation_in_closed_form(np.ascontiguousarray(c))
     assert ok[:len(regular)].all() and not ok[len(regular):].any()
+    # where few matrices need the Newton step (here 20 road-like ones among random ones), only they take it
+    few = np.concatenate([c[..., :1000], c[..., 1000:1020]], -1)
+    R_few, _, ok_few = _rotation_in_closed_form(np.ascontiguousarray(few))
+    assert ok_few.all() and np.abs(R_few[..., 1000:] - R[..., 1000:1020]).max() < 1e-15
     R, trace = np.moveaxis(R, -1, 0)[:len(regular)], trace[:len(regular)]
     R0, trace0 = _svd_recipe(np.moveaxis(c, -1, 0)[:len(regular)])
     assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() < 1e-14
