@@ -407,12 +407,12 @@ def _rotation_in_closed_form(c):
         g1 = [x * (1.0 / np.sqrt(_dot(g1, g1))) for x in g1]
     R = np.array([g0, g1, _cross(g0, g1)])
     refine = np.flatnonzero(regular & (delta < NEWTON_GAP))
-    if len(refine) > 0.1 * len(delta):      # gathers cost more than the step itself: all lanes take it
+    if len(refine) > 0.75 * len(delta):     # the gathers would cost more than the step saves: all lanes take it
         R, trace, converged = _newton_step(R, c)
         return R, trace, regular & converged
     trace = np.einsum("ijn,ijn->n", R, c)
-    if len(refine):
-        R[..., refine], trace[refine], converged = _newton_step(R[..., refine], c[..., refine])
+    if len(refine):                          # np.take keeps the lanes contiguous (c[..., refine] would not)
+        R[..., refine], trace[refine], converged = _newton_step(np.take(R, refine, -1), np.take(c, refine, -1))
         regular[refine] &= converged
     return R, trace, regular
 

@@ -261,10 +261,10 @@ def test_closed_form_3d_rotation_serves_regular_matrices_to_reference_accuracy()
     c = np.moveaxis(C, 0, -1) / np.maximum(np.abs(C).max((1, 2)), 1.0)    # of order 1, as the caller scales it
     R, trace, ok = _rotation_in_closed_form(np.ascontiguousarray(c))
     assert ok[:len(regular)].all() and not ok[len(regular):].any()
-    # where few matrices need the Newton step (here 20 road-like ones among random ones), only they take it
-    few = np.concatenate([c[..., :1000], c[..., 1000:1020]], -1)
-    R_few, _, ok_few = _rotation_in_closed_form(np.ascontiguousarray(few))
-    assert ok_few.all() and np.abs(R_few[..., 1000:] - R[..., 1000:1020]).max() < 1e-15
+    # the road-like matrices (a quarter of this batch) take the Newton step gathered; alone, every lane takes it:
+    # the same rotations either way
+    R_road, _, ok_road = _rotation_in_closed_form(np.ascontiguousarray(c[..., 1000:1600]))
+    assert ok_road.all() and np.abs(R_road - R[..., 1000:1600]).max() < 1e-15
     R, trace = np.moveaxis(R, -1, 0)[:len(regular)], trace[:len(regular)]
     R0, trace0 = _svd_recipe(np.moveaxis(c, -1, 0)[:len(regular)])
     assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() < 1e-14
