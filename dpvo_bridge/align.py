@@ -9,9 +9,9 @@ proper rotation (det R = +1: a mirrored estimate is never forgiven by a reflecti
   ``s = hypot(a, b) / Σ w ‖x̃‖²``, ``t = ȳ − s R x̄``.
 - D = 3: SVD of the weighted cross-covariance ``C = Σ w ỹ x̃ᵀ = U D Vᵀ``, ``R = U S Vᵀ`` with
   ``S = diag(1, 1, sign(det U det V))``, ``s = tr(D S) / Σ w ‖x̃‖²``. R is computed for the whole batch at
-  once without LAPACK's per-matrix calls (:func:`proper_rotation_3d`): in closed form from C, ``cof C`` and
-  ``C CᵀC`` with one Newton step, and where C is nearly degenerate (collinear points, near-reflections) by
-  one-sided Jacobi on ``C V`` from eigenvectors of ``CᵀC``.
+  once (:func:`proper_rotation_3d`): in closed form from C, ``cof C`` and ``C CᵀC`` and a Newton step; where C
+  is nearly degenerate (collinear points, near-reflections), by LAPACK's SVD if a pass has only a few such
+  matrices and by one-sided Jacobi on ``C V`` from eigenvectors of ``CᵀC`` if it has many.
 
 Degenerate inputs have a defined outcome, reported in ``flags`` (an :class:`AlignFlag` bit set per batch
 element) instead of an exception; tolerances are relative to the data's own magnitude:
@@ -336,7 +336,8 @@ def proper_rotation_3d(C) -> tuple[np.ndarray, np.ndarray]:
     columns; where singular values coincide — collinear points — any maximiser is as good, and this may pick
     another one than LAPACK. Matrices with ``σ2 + σ3'`` clear of 0 take the closed form of
     :func:`_rotation_in_closed_form`; the others (collinear points, ``C`` near a reflection)
-    :func:`_rotation_by_jacobi`. Any finite scale of C works: it is scaled to a largest entry of 1 first.
+    :func:`_rotation_by_svd` where a pass has few of them, else :func:`_rotation_by_jacobi`. Any finite scale of
+    C works: it is scaled to a largest entry of 1 first.
     """
     C = np.asarray(C, np.float64)
     batch = C.shape[:-2]
@@ -351,9 +352,31 @@ def _proper_rotation_entries(c):
     c = c / np.where(scale > 0, scale, 1.0)         # a division: 1 / scale overflows for subnormal scales
     R, trace, regular = _rotation_in_closed_form(c)
     if not regular.all():
-        rest = ~regular
-        R[..., rest], trace[rest] = _rotation_by_jacobi(np.ascontiguousarray(c[..., rest]))
+        rest = np.flatnonzero(~regular)
+        few = len(rest) <= FEW_FOR_LAPACK
+        R[..., rest], trace[rest] = (_rotation_by_svd if few else _rotation_by_jacobi)(np.take(c, rest, -1))
     return R, trace * scale
+
+
+FEW_FOR_LAPACK = 128
+"""Up to this many nearly degenerate matrices in a pass take LAPACK's SVD, one call of ~3 µs each, rather than
+the batched Jacobi, whose ~600 numpy operations cost ~0.6 ms however few lanes they carry."""
+
+
+def _rotation_by_svd(c):
+    """The SVD recipe itself, ``R = U S Vᵀ`` and ``tr(D S)`` as evo computes them, for ``(3, 3, k)`` entries.
+
+    For the closed form's few degenerate lanes: any maximiser is as good where singular values coincide, and
+    ``C = 0`` gives ``R = I`` as in :func:`_rotation_by_jacobi`. A non-finite C (inputs whose products overflow)
+    gives NaN, as the Jacobi does, instead of LAPACK's error.
+    """
+    finite = np.isfinite(c).all((0, 1))
+    U, d, Vt = np.linalg.svd(np.moveaxis(np.where(finite, c, 0.0), -1, 0))
+    sign = np.where(np.linalg.det(U) * np.linalg.det(Vt) < 0, -1.0, 1.0)
+    U[..., 2] *= sign[:, None]
+    R = np.where((d[:, :1] > 0)[..., None], U @ Vt, np.eye(3))
+    trace = np.where(finite, d[:, 0] + d[:, 1] + sign * d[:, 2], np.nan)
+    return np.where(finite, np.moveaxis(R, 0, -1), np.nan), trace
 
 
 CLOSED_FORM_GAP = 1e-6

@@ -286,14 +286,17 @@ def test_collinear_3d_rotation_is_a_maximiser():
     rng = np.random.default_rng(12)
     # real and small-integer factors: the second column of C V is round-off, whose direction may lie along u1
     # (U then had two equal columns and det R = 0 in about 3 % of these matrices)
-    C = np.concatenate([rng.normal(size=(2000, 3, 1)) @ rng.normal(size=(2000, 1, 3)),
-                        rng.integers(-3, 4, (2000, 3, 1)).astype(float) @ rng.integers(-3, 4, (2000, 1, 3))])
-    R, trace = proper_rotation_3d(C)
-    _, trace0 = _svd_recipe(C)
-    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
-    assert np.allclose(np.swapaxes(R, -1, -2) @ R, np.eye(3), atol=1e-12)
-    assert np.allclose(trace, trace0, rtol=1e-12)
-    assert np.allclose(np.einsum("nij,nij->n", R, C), trace0, rtol=1e-12)   # tr(Rᵀ C) reaches the maximum
+    many = np.concatenate([rng.normal(size=(2000, 3, 1)) @ rng.normal(size=(2000, 1, 3)),
+                           rng.integers(-3, 4, (2000, 3, 1)).astype(float) @ rng.integers(-3, 4, (2000, 1, 3))])
+    # thousands of them take the batched Jacobi; a few among regular matrices take LAPACK's SVD
+    few = np.concatenate([rng.normal(size=(500, 3, 3)), many[::100], many[1::100]])
+    for C in (many, few):
+        R, trace = proper_rotation_3d(C)
+        _, trace0 = _svd_recipe(C)
+        assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
+        assert np.allclose(np.swapaxes(R, -1, -2) @ R, np.eye(3), atol=1e-12)
+        assert np.allclose(trace, trace0, rtol=1e-12)
+        assert np.allclose(np.einsum("nij,nij->n", R, C), trace0, rtol=1e-12)   # tr(Rᵀ C) reaches the maximum
     R0, _ = proper_rotation_3d(np.zeros((1, 3, 3)))
     assert np.array_equal(R0[0], np.eye(3))                                 # nothing to align: identity
 
