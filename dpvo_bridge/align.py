@@ -381,8 +381,8 @@ def _rotation_by_svd(c):
 
 CLOSED_FORM_GAP = 1e-6
 """The closed form serves a matrix where ``(σ1 + σ2)(σ1 + σ3')(σ2 + σ3') > 1e-6 ‖C‖³`` (all but nearly
-collinear points and near-reflections); there its start is within ~1e-10 of the maximiser and one Newton step
-reaches it."""
+collinear points and near-reflections); there it is within ~1e-10 of the maximiser, close enough for one Newton
+step (taken where :data:`NEWTON_GAP` asks for it) to reach it."""
 
 
 def _rotation_in_closed_form(c):
